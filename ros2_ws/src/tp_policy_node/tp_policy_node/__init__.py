@@ -1,0 +1,1 @@
+"""Temporal Policy learning library (ROS-free; the rclpy adapter lives in tp_policy_node.nodes)."""

@@ -1,0 +1,1 @@
+"""Datasets: file format, windows, normalizer, resampler, bag conversion."""

@@ -1,0 +1,257 @@
+"""The dataset file: robomimic-style HDF5 on the policy grid (format: docs/dataset_format.md).
+
+`DatasetWriter` writes demos one at a time into a temporary file beside the target and moves it into place
+only when `close()` succeeds, so an interrupted or failed conversion never leaves a half-written dataset.
+`DatasetFile` opens our files and genuine Robomimic files alike; which obs keys form the state vector is
+read from the file's cell spec, or given by the caller for a Robomimic file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from tp_wam_bridge.cell_spec import CellSpec
+
+FORMAT_NAME = "tp-dataset"
+FORMAT_VERSION = 1
+_DEMO_RE = re.compile(r"^demo_(\d+)$")
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing, corrupt, or does not hold what was asked for."""
+
+
+def state_obs_keys(spec: CellSpec) -> tuple[str, ...]:
+    """The obs keys whose concatenation (in order) is the state/action vector s_t."""
+    return tuple(f.key for f in spec.state)
+
+
+class DatasetWriter:
+    """Write a dataset file demo by demo; the file appears at `path` only after a successful close()."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        spec: CellSpec,
+        attrs: Mapping[str, Any] | None = None,
+        image_compression: str | None = "lzf",
+    ):
+        self.path = Path(path)
+        self.spec = spec
+        self.image_compression = image_compression
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._h5 = h5py.File(self._tmp, "w")
+        self._data = self._h5.create_group("data")
+        self._count = 0
+        self._total = 0
+        self._splits: dict[str, list[str]] = {}
+        a = self._data.attrs
+        a["tp_format"] = FORMAT_NAME
+        a["tp_format_version"] = FORMAT_VERSION
+        a["rate_hz"] = float(spec.policy_rate_hz)
+        a["cell_spec"] = spec.to_json()
+        a["state_keys"] = json.dumps(list(state_obs_keys(spec)))
+        a["state_names"] = json.dumps(list(spec.state_names))
+        a["env_args"] = json.dumps({"env_name": spec.name, "type": "tp_wam_cell", "env_kwargs": {}})
+        for key, value in (attrs or {}).items():
+            a[key] = value if isinstance(value, (str, int, float, np.number)) else json.dumps(value)
+
+    def add_demo(
+        self,
+        obs: Mapping[str, np.ndarray],
+        timestamps_s: np.ndarray,
+        provenance: Mapping[str, Any] | None = None,
+        split: str | None = None,
+    ) -> str:
+        """Append one demo. `obs` must hold every state key (and may hold conditioning keys and images)."""
+        if self._h5 is None:
+            raise DatasetError("DatasetWriter is closed")
+        t = np.asarray(timestamps_s, dtype=np.float64).reshape(-1)
+        n = t.size
+        if n == 0:
+            raise DatasetError("cannot write an empty demo")
+        if np.any(np.diff(t) <= 0):
+            raise DatasetError("demo timestamps must be strictly increasing")
+        missing = [k for k in state_obs_keys(self.spec) if k not in obs]
+        if missing:
+            raise DatasetError(f"demo lacks state obs keys {missing}")
+        for key, arr in obs.items():
+            arr = np.asarray(arr)
+            if arr.shape[0] != n:
+                raise DatasetError(f"obs {key!r} has {arr.shape[0]} rows, timestamps have {n}")
+            if arr.dtype != np.uint8 and not np.all(np.isfinite(arr)):
+                raise DatasetError(f"obs {key!r} holds NaN or Inf")
+        name = f"demo_{self._count}"
+        g = self._data.create_group(name)
+        g.attrs["num_samples"] = n
+        g.attrs["provenance"] = json.dumps(dict(provenance or {}))
+        g.create_dataset("timestamps", data=t)
+        og = g.create_group("obs")
+        for key, arr in obs.items():
+            arr = np.asarray(arr)
+            if arr.dtype == np.uint8 and arr.ndim == 4:
+                og.create_dataset(
+                    key, data=arr, chunks=(1,) + arr.shape[1:], compression=self.image_compression
+                )
+            else:
+                og.create_dataset(key, data=arr.astype(np.float32))
+        actions = np.concatenate([np.asarray(obs[k], np.float32).reshape(n, -1) for k in state_obs_keys(self.spec)], 1)
+        g.create_dataset("actions", data=actions)
+        self._count += 1
+        self._total += n
+        if split:
+            self._splits.setdefault(split, []).append(name)
+        return name
+
+    @property
+    def num_demos(self) -> int:
+        return self._count
+
+    def close(self) -> Path:
+        """Finish the file and move it into place; returns the final path."""
+        if self._h5 is None:
+            return self.path
+        try:
+            self._data.attrs["total"] = self._total
+            if self._splits:
+                mask = self._h5.create_group("mask")
+                for split, names in self._splits.items():
+                    mask.create_dataset(split, data=np.array(names, dtype="S"))
+            self._h5.close()
+            self._h5 = None
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        return self.path
+
+    def abort(self) -> None:
+        """Discard everything written; the target path is left untouched."""
+        if self._h5 is not None:
+            try:
+                self._h5.close()
+            except Exception:
+                pass
+            self._h5 = None
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "DatasetWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+@dataclass(frozen=True)
+class DemoArrays:
+    """One demo, loaded: obs arrays by key, timestamps, and its provenance record."""
+
+    name: str
+    obs: dict[str, np.ndarray]
+    timestamps_s: np.ndarray | None
+    provenance: dict
+
+    def __len__(self) -> int:
+        return len(next(iter(self.obs.values())))
+
+    def state(self, keys: Sequence[str]) -> np.ndarray:
+        """The state/action vector s_t (T, D): the obs `keys` concatenated in order."""
+        return np.concatenate([self.obs[k].reshape(len(self), -1).astype(np.float64) for k in keys], axis=1)
+
+
+class DatasetFile:
+    """Read access to one of our dataset files or a genuine Robomimic HDF5 file."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise DatasetError(f"{self.path}: dataset file does not exist")
+        try:
+            self._h5 = h5py.File(self.path, "r")
+        except OSError as exc:
+            raise DatasetError(f"{self.path}: not a readable HDF5 file ({exc})") from None
+        if "data" not in self._h5:
+            self.close()
+            raise DatasetError(f"{self.path}: no 'data' group (not a robomimic-style dataset)")
+        self._data = self._h5["data"]
+        attrs = self._data.attrs
+        self.is_tp_format = attrs.get("tp_format") == FORMAT_NAME
+        self.spec: CellSpec | None = None
+        if self.is_tp_format:
+            version = int(attrs.get("tp_format_version", -1))
+            if version != FORMAT_VERSION:
+                raise DatasetError(f"{self.path}: dataset format version {version}, this code reads {FORMAT_VERSION}")
+            self.spec = CellSpec.from_json(attrs["cell_spec"], source=f"{self.path}:/data.attrs[cell_spec]")
+        self.rate_hz = float(attrs["rate_hz"]) if "rate_hz" in attrs else None
+        demos = [k for k in self._data.keys() if _DEMO_RE.match(k)]
+        self.demo_names = sorted(demos, key=lambda k: int(_DEMO_RE.match(k).group(1)))
+        if not self.demo_names:
+            raise DatasetError(f"{self.path}: no demo_N groups under /data")
+
+    @property
+    def attrs(self) -> dict:
+        return {k: self._data.attrs[k] for k in self._data.attrs}
+
+    def state_keys(self) -> tuple[str, ...]:
+        if self.spec is None:
+            raise DatasetError(f"{self.path}: a Robomimic file does not say which obs keys form the state; pass them")
+        return state_obs_keys(self.spec)
+
+    def obs_keys(self, demo: str | None = None) -> list[str]:
+        return list(self._data[demo or self.demo_names[0]]["obs"].keys())
+
+    def split(self, name: str) -> list[str]:
+        """Demo names of a robomimic filter key (/mask/<name>), e.g. 'train' or 'valid'."""
+        if "mask" not in self._h5 or name not in self._h5["mask"]:
+            raise DatasetError(f"{self.path}: no split /mask/{name}")
+        return [s.decode() if isinstance(s, bytes) else str(s) for s in self._h5["mask"][name][()]]
+
+    def load_demo(self, name: str, keys: Sequence[str] | None = None) -> DemoArrays:
+        """Load a demo's obs arrays (all keys, or just `keys`)."""
+        if name not in self._data:
+            raise DatasetError(f"{self.path}: no demo {name!r}")
+        g = self._data[name]
+        if "obs" not in g:
+            raise DatasetError(f"{self.path}: {name} has no obs group")
+        available = list(g["obs"].keys())
+        wanted = list(keys) if keys is not None else available
+        missing = [k for k in wanted if k not in g["obs"]]
+        if missing:
+            raise DatasetError(f"{self.path}: {name} lacks obs keys {missing} (it has {available})")
+        try:
+            obs = {k: g["obs"][k][()] for k in wanted}
+        except OSError as exc:
+            raise DatasetError(f"{self.path}: {name} is corrupt ({exc})") from None
+        lengths = {k: len(v) for k, v in obs.items()}
+        if len(set(lengths.values())) > 1:
+            raise DatasetError(f"{self.path}: {name} obs keys have different lengths {lengths}")
+        ts = g["timestamps"][()] if "timestamps" in g else None
+        prov = json.loads(g.attrs["provenance"]) if "provenance" in g.attrs else {}
+        return DemoArrays(name=name, obs=obs, timestamps_s=ts, provenance=prov)
+
+    def close(self) -> None:
+        if getattr(self, "_h5", None) is not None:
+            self._h5.close()
+            self._h5 = None
+
+    def __enter__(self) -> "DatasetFile":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,1 @@
+"""Barrett WAM cell I/O and control (ROS-free cores; rclpy adapters live in tp_wam_bridge.nodes)."""

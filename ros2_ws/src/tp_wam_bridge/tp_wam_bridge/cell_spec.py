@@ -1,0 +1,344 @@
+"""The cell spec: one YAML file naming topics, joints, rates, image sizes, the state layout and the windows.
+
+Recorder, converter, trainer, policy node and bridge all read it; datasets and checkpoints carry a copy.
+Two ship with the package: `cell_real.yaml` (the lab's WAM cell) and `cell_sim.yaml` (the simulated cell,
+same topics). Load with `load_cell_spec(path_or_name)`; every inconsistency is a `ConfigError` naming the key.
+
+State vector s_t (Temporal Policy's state = action representation) is the concatenation of `state` fields in
+order; with the defaults that is follower joint positions (7) + applied hand command velocities (2) = 9.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import yaml
+
+from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dict
+
+# Where a state or low-dim conditioning field is read from.
+#   follower / leader / hand: a sensor_msgs/JointState stream (fields position, velocity, effort)
+#   hand_command_applied: tp_msgs/HandCommand as applied by the bridge (field velocity = [spread, grasp])
+Source = Literal["follower", "leader", "hand", "hand_command_applied"]
+# Columns of tp_msgs/HandCommand in the state vector [rad/s].
+HAND_COMMAND_COLUMNS = ("bhand_spread_vel", "bhand_grasp_vel")
+
+
+@dataclass(frozen=True)
+class JointGroupSpec:
+    """A sensor_msgs/JointState stream and the joints it must carry (matched by name, not position)."""
+
+    topic: str
+    joints: tuple[str, ...]
+    rate_hz: float
+
+    def validate(self) -> None:
+        _check_unique(self.joints, "joints")
+        if not self.joints:
+            raise ConfigError("joints", "must name at least one joint")
+        _check_positive(self.rate_hz, "rate_hz")
+
+
+@dataclass(frozen=True)
+class HandSpec:
+    """The BarrettHand: its joint-state stream and its command topics."""
+
+    state: JointGroupSpec
+    command_topic: str = "/bhand/command"
+    applied_topic: str = "/bhand/command_applied"
+    applied_rate_hz: float = 10.0
+    max_velocity_rad_s: float = 2.0
+
+    def validate(self) -> None:
+        _check_positive(self.applied_rate_hz, "applied_rate_hz")
+        _check_positive(self.max_velocity_rad_s, "max_velocity_rad_s")
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics at the camera's native size (width x height) [pixels]."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def validate(self) -> None:
+        _check_positive(self.fx, "fx")
+        _check_positive(self.fy, "fy")
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """One camera: where it is published and at what size the policy sees it."""
+
+    name: str
+    topic: str
+    transport: Literal["raw", "compressed"]  # sensor_msgs/Image or sensor_msgs/CompressedImage
+    fps: float
+    width: int  # native stream size [pixels]
+    height: int
+    policy_width: int  # size the converter and the policy node resize to [pixels]
+    policy_height: int
+    intrinsics: Intrinsics
+    max_staleness_s: float = 0.1  # an image older than this at a policy tick is stale
+
+    @property
+    def obs_key(self) -> str:
+        return f"{self.name}_image"
+
+    def validate(self) -> None:
+        _check_positive(self.fps, "fps")
+        for key in ("width", "height", "policy_width", "policy_height"):
+            _check_positive(getattr(self, key), key)
+        _check_positive(self.max_staleness_s, "max_staleness_s")
+        if self.transport == "compressed" and not self.topic.endswith("/compressed"):
+            raise ConfigError("topic", f"a compressed camera topic must end in /compressed, got {self.topic!r}")
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One block of the state vector or of the low-dim conditioning."""
+
+    key: str  # the dataset's obs key, e.g. follower_joint_pos
+    source: Source
+    field: Literal["position", "velocity", "effort"] = "position"
+    joints: tuple[str, ...] = ()  # subset of the source's joints, in order; empty = all of them
+
+
+@dataclass(frozen=True)
+class ConditioningSpec:
+    """What the policy is conditioned on besides the state history."""
+
+    low_dim: tuple[FieldSpec, ...] = ()
+    cameras: tuple[str, ...] = ()  # names of cameras in CellSpec.cameras
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Temporal windows on the policy grid (method.md): H, overlap o, execute K, observation window."""
+
+    horizon: int = 16
+    overlap: int = 2
+    execute: int = 8
+    obs_window: int = 2
+    max_pad_before: int = 15  # states repeated before an episode's start (at most horizon - 1)
+    max_pad_after: int = 15  # states repeated after an episode's end
+
+    @property
+    def shift(self) -> int:
+        """d = H - o: how far the target window is shifted from the source window [steps]."""
+        return self.horizon - self.overlap
+
+    def validate(self) -> None:
+        for key in ("horizon", "execute", "obs_window"):
+            _check_positive(getattr(self, key), key)
+        if self.overlap < 0:
+            raise ConfigError("overlap", f"must be >= 0, got {self.overlap}")
+        if self.overlap >= self.horizon:
+            raise ConfigError("overlap", f"must be < horizon ({self.horizon}), got {self.overlap}")
+        if self.execute > self.horizon - self.overlap:
+            raise ConfigError(
+                "execute",
+                f"must be <= horizon - overlap = {self.horizon - self.overlap}, got {self.execute}",
+            )
+        for key in ("max_pad_before", "max_pad_after"):
+            if getattr(self, key) < 0:
+                raise ConfigError(key, f"must be >= 0, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
+class ResampleSpec:
+    """How multi-rate streams become the policy grid."""
+
+    joints: Literal["interpolate", "asof"] = "interpolate"
+    stamps: Literal["header", "receive"] = "header"
+    max_joint_gap_s: float = 0.05  # a joint stream gap longer than this is a gap in the demo
+    max_hand_staleness_s: float = 0.25  # hand state / applied command older than this at a tick is stale
+
+    def validate(self) -> None:
+        _check_positive(self.max_joint_gap_s, "max_joint_gap_s")
+        _check_positive(self.max_hand_staleness_s, "max_hand_staleness_s")
+
+
+@dataclass(frozen=True)
+class TopicsSpec:
+    action_chunk: str = "/tp/action_chunk"
+    arbitration: str = "/tp/arbitration"
+    set_mode: str = "/tp/set_mode"
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """The whole cell: the single source of truth for topics, joints, rates, images, state and windows."""
+
+    name: str
+    policy_rate_hz: float
+    control_rate_hz: float
+    follower: JointGroupSpec
+    leader: JointGroupSpec
+    hand: HandSpec
+    cameras: tuple[CameraSpec, ...]
+    state: tuple[FieldSpec, ...]
+    conditioning: ConditioningSpec = field(default_factory=ConditioningSpec)
+    windows: WindowSpec = field(default_factory=WindowSpec)
+    resample: ResampleSpec = field(default_factory=ResampleSpec)
+    topics: TopicsSpec = field(default_factory=TopicsSpec)
+    description: str = ""
+
+    # ----------------------------------------------------------------- derived layout
+    def camera(self, name: str) -> CameraSpec:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise KeyError(f"cell spec {self.name!r} has no camera {name!r} (cameras: {[c.name for c in self.cameras]})")
+
+    @property
+    def policy_period_s(self) -> float:
+        return 1.0 / self.policy_rate_hz
+
+    @property
+    def policy_cameras(self) -> tuple[CameraSpec, ...]:
+        """The cameras the policy is conditioned on, in conditioning order."""
+        return tuple(self.camera(n) for n in self.conditioning.cameras)
+
+    def source_joints(self, source: str) -> tuple[str, ...]:
+        """Names of the columns a source provides."""
+        if source == "follower":
+            return self.follower.joints
+        if source == "leader":
+            return self.leader.joints
+        if source == "hand":
+            return self.hand.state.joints
+        if source == "hand_command_applied":
+            return HAND_COMMAND_COLUMNS
+        raise KeyError(source)
+
+    def field_columns(self, spec: FieldSpec) -> tuple[str, ...]:
+        """The columns a field takes from its source, in order."""
+        return spec.joints or self.source_joints(spec.source)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the D columns of the state/action vector, e.g. wam_j1..wam_j7, spread/grasp velocity."""
+        names = []
+        for f in self.state:
+            for col in self.field_columns(f):
+                plain = f.field == "position" or f.source == "hand_command_applied"
+                names.append(col if plain else f"{col}.{f.field}")
+        return tuple(names)
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def low_dim_dim(self) -> int:
+        return sum(len(self.field_columns(f)) for f in self.conditioning.low_dim)
+
+    # ----------------------------------------------------------------- validation
+    def validate(self) -> None:
+        _check_positive(self.policy_rate_hz, "policy_rate_hz")
+        _check_positive(self.control_rate_hz, "control_rate_hz")
+        names = [c.name for c in self.cameras]
+        _check_unique(names, "cameras[].name")
+        topics = [c.topic for c in self.cameras]
+        _check_unique(topics, "cameras[].topic")
+        if not self.state:
+            raise ConfigError("state", "missing state fields: the state vector needs at least one field")
+        keys = [f.key for f in self.state] + [f.key for f in self.conditioning.low_dim]
+        _check_unique(keys, "state[].key / conditioning.low_dim[].key")
+        for group, fields in (("state", self.state), ("conditioning.low_dim", self.conditioning.low_dim)):
+            for i, f in enumerate(fields):
+                available = self.source_joints(f.source)
+                if f.source == "hand_command_applied" and f.field != "velocity":
+                    raise ConfigError(f"{group}[{i}].field", "hand_command_applied only has field 'velocity'")
+                missing = [j for j in f.joints if j not in available]
+                if missing:
+                    raise ConfigError(
+                        f"{group}[{i}].joints",
+                        f"joints {missing} are not in source {f.source!r} (it has {list(available)})",
+                    )
+                _check_unique(f.joints, f"{group}[{i}].joints")
+        _check_unique(self.state_names, "state (resulting column names)")
+        for i, cam in enumerate(self.conditioning.cameras):
+            if cam not in names:
+                raise ConfigError(f"conditioning.cameras[{i}]", f"unknown camera {cam!r} (cameras: {names})")
+        _check_unique(self.conditioning.cameras, "conditioning.cameras")
+
+    # ----------------------------------------------------------------- (de)serialisation
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=False)
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str | None = None) -> "CellSpec":
+        return from_dict(cls, data, source=source)
+
+    @classmethod
+    def from_json(cls, text: str, source: str | None = None) -> "CellSpec":
+        return from_dict(cls, json.loads(text), source=source)
+
+    def mismatch(self, other: "CellSpec") -> list[str]:
+        """What differs between two specs in the parts a trained policy depends on (empty if compatible)."""
+        problems = []
+        if self.state_names != other.state_names:
+            problems.append(f"state columns {list(self.state_names)} != {list(other.state_names)}")
+        if self.conditioning.cameras != other.conditioning.cameras:
+            problems.append(f"cameras {list(self.conditioning.cameras)} != {list(other.conditioning.cameras)}")
+        for a, b in zip(self.policy_cameras, other.policy_cameras):
+            if (a.policy_width, a.policy_height) != (b.policy_width, b.policy_height):
+                problems.append(
+                    f"camera {a.name} policy size {a.policy_width}x{a.policy_height} != "
+                    f"{b.policy_width}x{b.policy_height}"
+                )
+        low_a = [(f.key, self.field_columns(f)) for f in self.conditioning.low_dim]
+        low_b = [(f.key, other.field_columns(f)) for f in other.conditioning.low_dim]
+        if low_a != low_b:
+            problems.append(f"low-dim conditioning {low_a} != {low_b}")
+        if self.policy_rate_hz != other.policy_rate_hz:
+            problems.append(f"policy rate {self.policy_rate_hz} Hz != {other.policy_rate_hz} Hz")
+        wa, wb = self.windows, other.windows
+        for key in ("horizon", "overlap", "obs_window"):
+            if getattr(wa, key) != getattr(wb, key):
+                problems.append(f"windows.{key} {getattr(wa, key)} != {getattr(wb, key)}")
+        return problems
+
+
+def _check_positive(value: float, key: str) -> None:
+    if not value > 0:
+        raise ConfigError(key, f"must be > 0, got {value}")
+
+
+def _check_unique(values, key: str) -> None:
+    seen = set()
+    for v in values:
+        if v in seen:
+            raise ConfigError(key, f"duplicate name {v!r}")
+        seen.add(v)
+
+
+BUILTIN_SPECS = ("cell_sim", "cell_real")
+
+
+def builtin_spec_path(name: str) -> Path:
+    """Path of a spec shipped with the package ('cell_sim' or 'cell_real')."""
+    if name not in BUILTIN_SPECS:
+        raise ConfigError("", f"unknown built-in cell spec {name!r} (built-in: {', '.join(BUILTIN_SPECS)})")
+    return Path(str(resources.files("tp_wam_bridge") / "specs" / f"{name}.yaml"))
+
+
+def load_cell_spec(path_or_name: str | Path = "cell_sim") -> CellSpec:
+    """Load a cell spec from a YAML file, or a built-in one by name ('cell_sim', 'cell_real')."""
+    text = str(path_or_name)
+    path = builtin_spec_path(text) if text in BUILTIN_SPECS else Path(text)
+    return from_dict(CellSpec, read_mapping(path), source=str(path))

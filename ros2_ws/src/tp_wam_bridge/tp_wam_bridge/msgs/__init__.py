@@ -1,0 +1,1 @@
+"""tp_msgs registration into rosbags and message <-> array conversions (no rclpy)."""

@@ -1,0 +1,75 @@
+# The simulated WAM cell (tp_wam_bridge.sim): same topics and layout as the real cell, so bags,
+# datasets and checkpoints move between the two unchanged.
+name: wam_mug_hang_sim
+description: Simulated Barrett WAM leader/follower cell with a BH8-262 hand, mug-hang scene, two synthetic cameras.
+policy_rate_hz: 10.0
+control_rate_hz: 500.0
+
+follower:
+  topic: /follower/joint_states
+  joints: [wam_j1, wam_j2, wam_j3, wam_j4, wam_j5, wam_j6, wam_j7]
+  rate_hz: 500.0
+leader:
+  topic: /leader/joint_states
+  joints: [wam_j1, wam_j2, wam_j3, wam_j4, wrist_j1, wrist_j2, wrist_j3]
+  rate_hz: 500.0
+hand:
+  state:
+    topic: /bhand/joint_states
+    joints: [bhand_spread, bhand_f1, bhand_f2, bhand_f3]
+    rate_hz: 50.0
+  command_topic: /bhand/command
+  applied_topic: /bhand/command_applied
+  applied_rate_hz: 50.0
+  max_velocity_rad_s: 2.0
+
+cameras:
+  - name: front
+    topic: /cameras/front/image_raw
+    transport: raw
+    fps: 30.0
+    width: 320
+    height: 240
+    policy_width: 96
+    policy_height: 96
+    intrinsics: {fx: 280.0, fy: 280.0, cx: 160.0, cy: 120.0}
+    max_staleness_s: 0.1
+  - name: wrist
+    topic: /cameras/wrist/image_raw
+    transport: raw
+    fps: 30.0
+    width: 320
+    height: 240
+    policy_width: 96
+    policy_height: 96
+    intrinsics: {fx: 220.0, fy: 220.0, cx: 160.0, cy: 120.0}
+    max_staleness_s: 0.1
+
+# s_t = follower joint positions (7) + applied hand command velocities (2) = 9 values.
+state:
+  - {key: follower_joint_pos, source: follower, field: position}
+  - {key: hand_command_applied, source: hand_command_applied, field: velocity}
+
+conditioning:
+  low_dim:
+    - {key: hand_joint_pos, source: hand, field: position}
+  cameras: [front, wrist]
+
+windows:
+  horizon: 16
+  overlap: 2
+  execute: 8
+  obs_window: 2
+  max_pad_before: 15
+  max_pad_after: 15
+
+resample:
+  joints: interpolate
+  stamps: header
+  max_joint_gap_s: 0.05
+  max_hand_staleness_s: 0.25
+
+topics:
+  action_chunk: /tp/action_chunk
+  arbitration: /tp/arbitration
+  set_mode: /tp/set_mode

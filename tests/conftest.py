@@ -1,0 +1,28 @@
+"""Shared fixtures: the built-in cell specs, a rosbags Jazzy type store with tp_msgs, temp folders."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from tp_wam_bridge.cell_spec import builtin_spec_path, load_cell_spec
+from tp_wam_bridge.config_io import read_mapping
+
+
+@pytest.fixture(scope="session")
+def sim_spec():
+    return load_cell_spec("cell_sim")
+
+
+@pytest.fixture()
+def sim_spec_dict():
+    """The simulated cell spec as plain data, safe to mutate."""
+    return copy.deepcopy(read_mapping(builtin_spec_path("cell_sim")))
+
+
+@pytest.fixture(scope="session")
+def typestore():
+    from tp_wam_bridge.msgs.typestore import jazzy_typestore
+
+    return jazzy_typestore()
