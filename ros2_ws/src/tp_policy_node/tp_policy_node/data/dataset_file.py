@@ -58,6 +58,7 @@ class DatasetWriter:
         self._count = 0
         self._total = 0
         self._splits: dict[str, list[str]] = {}
+        self._open_appender: DemoAppender | None = None
         a = self._data.attrs
         a["tp_format"] = FORMAT_NAME
         a["tp_format_version"] = FORMAT_VERSION
@@ -79,6 +80,8 @@ class DatasetWriter:
         """Append one demo. `obs` must hold every state key (and may hold conditioning keys and images)."""
         if self._h5 is None:
             raise DatasetError("DatasetWriter is closed")
+        if self._open_appender is not None:
+            raise DatasetError("finish or discard the open demo before adding another")
         t = np.asarray(timestamps_s, dtype=np.float64).reshape(-1)
         n = t.size
         if n == 0:
@@ -110,11 +113,51 @@ class DatasetWriter:
                 og.create_dataset(key, data=arr.astype(np.float32))
         actions = np.concatenate([np.asarray(obs[k], np.float32).reshape(n, -1) for k in state_obs_keys(self.spec)], 1)
         g.create_dataset("actions", data=actions)
+        self._register(name, n, split)
+        return name
+
+    def begin_demo(self, provenance: Mapping[str, Any] | None = None, split: str | None = None) -> "DemoAppender":
+        """Start a demo that is written in blocks of rows, so a long demo never has to sit in memory whole.
+
+        Same checks as `add_demo`; the demo counts only once `DemoAppender.finish()` succeeds, and one
+        appender may be open at a time.
+        """
+        if self._h5 is None:
+            raise DatasetError("DatasetWriter is closed")
+        if self._open_appender is not None:
+            raise DatasetError("finish or discard the open demo before starting another")
+        self._open_appender = DemoAppender(self, f"demo_{self._count}", provenance, split)
+        return self._open_appender
+
+    def copy_demo(self, source: h5py.Group, provenance: Mapping[str, Any] | None = None,
+                  split: str | None = None) -> str:
+        """Append a demo group of another tp-dataset file as it is (compressed chunks copied, not re-encoded).
+
+        Used to merge per-worker part files; the source must hold the state keys, actions and timestamps.
+        """
+        if self._h5 is None:
+            raise DatasetError("DatasetWriter is closed")
+        if self._open_appender is not None:
+            raise DatasetError("finish or discard the open demo before copying one")
+        missing = [k for k in state_obs_keys(self.spec) if "obs" not in source or k not in source["obs"]]
+        if missing or "actions" not in source or "timestamps" not in source:
+            lacks = missing or "actions/timestamps"
+            raise DatasetError(f"{source.file.filename}:{source.name} is not a complete demo (lacks {lacks})")
+        name = f"demo_{self._count}"
+        self._data.copy(source, name)
+        n = int(source["timestamps"].shape[0])
+        g = self._data[name]
+        g.attrs["num_samples"] = n
+        if provenance is not None:
+            g.attrs["provenance"] = json.dumps(dict(provenance))
+        self._register(name, n, split)
+        return name
+
+    def _register(self, name: str, n: int, split: str | None) -> None:
         self._count += 1
         self._total += n
         if split:
             self._splits.setdefault(split, []).append(name)
-        return name
 
     @property
     def num_demos(self) -> int:
@@ -156,6 +199,95 @@ class DatasetWriter:
             self.close()
         else:
             self.abort()
+
+
+class DemoAppender:
+    """One demo being written block by block (from `DatasetWriter.begin_demo`); rows land in resizable datasets."""
+
+    def __init__(self, writer: DatasetWriter, name: str, provenance: Mapping[str, Any] | None, split: str | None):
+        self.writer = writer
+        self.name = name
+        self.provenance = dict(provenance or {})
+        self.split = split
+        self.num_samples = 0
+        self._group = writer._data.create_group(name)
+        self._obs = self._group.create_group("obs")
+        self._shapes: dict[str, tuple] | None = None
+        self._last_t = -np.inf
+        self._closed = False
+
+    def append(self, obs: Mapping[str, np.ndarray], timestamps_s: np.ndarray) -> None:
+        """Append rows: every obs key of the first block, each with as many rows as `timestamps_s`."""
+        if self._closed:
+            raise DatasetError(f"{self.name} is finished or discarded")
+        spec = self.writer.spec
+        t = np.asarray(timestamps_s, dtype=np.float64).reshape(-1)
+        n = t.size
+        if n == 0:
+            return
+        if t[0] <= self._last_t or np.any(np.diff(t) <= 0):
+            raise DatasetError(f"{self.name}: demo timestamps must be strictly increasing")
+        arrays = {k: np.asarray(v) for k, v in obs.items()}
+        if self._shapes is None:
+            missing = [k for k in state_obs_keys(spec) if k not in arrays]
+            if missing:
+                raise DatasetError(f"demo lacks state obs keys {missing}")
+            self._shapes = {k: a.shape[1:] for k, a in arrays.items()}
+            self._create(arrays)
+        if set(arrays) != set(self._shapes):
+            raise DatasetError(
+                f"{self.name}: block keys {sorted(arrays)} differ from the first block's {sorted(self._shapes)}"
+            )
+        for key, arr in arrays.items():
+            if arr.shape[0] != n:
+                raise DatasetError(f"obs {key!r} has {arr.shape[0]} rows, timestamps have {n}")
+            if arr.shape[1:] != self._shapes[key]:
+                raise DatasetError(f"obs {key!r} rows have shape {arr.shape[1:]}, earlier rows {self._shapes[key]}")
+            if arr.dtype != np.uint8 and not np.all(np.isfinite(arr)):
+                raise DatasetError(f"obs {key!r} holds NaN or Inf")
+        actions = np.concatenate([arrays[k].astype(np.float32).reshape(n, -1) for k in state_obs_keys(spec)], 1)
+        for ds, block in [(self._obs[k], a) for k, a in arrays.items()] + [
+            (self._group["timestamps"], t), (self._group["actions"], actions)
+        ]:
+            ds.resize(self.num_samples + n, axis=0)
+            ds[self.num_samples :] = block
+        self.num_samples += n
+        self._last_t = t[-1]
+
+    def _create(self, arrays: Mapping[str, np.ndarray]) -> None:
+        def make(group, key, shape, dtype, image):
+            chunks = (1,) + shape if image else (max(1, min(1024, 65536 // max(1, int(np.prod(shape))))),) + shape
+            group.create_dataset(key, shape=(0,) + shape, maxshape=(None,) + shape, dtype=dtype, chunks=chunks,
+                                 compression=self.writer.image_compression if image else None)
+
+        for key, arr in arrays.items():
+            image = arr.dtype == np.uint8 and arr.ndim == 4
+            make(self._obs, key, arr.shape[1:], np.uint8 if image else np.float32, image)
+        make(self._group, "timestamps", (), np.float64, False)
+        make(self._group, "actions", (self.writer.spec.state_dim,), np.float32, False)
+
+    def finish(self, provenance: Mapping[str, Any] | None = None) -> str:
+        """Close the demo (provenance updated with `provenance`) and count it; an empty demo is refused."""
+        if self._closed:
+            raise DatasetError(f"{self.name} is finished or discarded")
+        if self.num_samples == 0:
+            self.discard()
+            raise DatasetError("cannot write an empty demo")
+        self.provenance.update(provenance or {})
+        self._group.attrs["num_samples"] = self.num_samples
+        self._group.attrs["provenance"] = json.dumps(self.provenance)
+        self._closed = True
+        self.writer._open_appender = None
+        self.writer._register(self.name, self.num_samples, self.split)
+        return self.name
+
+    def discard(self) -> None:
+        """Drop the rows written so far; the demo number is reused by the next demo."""
+        if self._closed:
+            return
+        del self.writer._data[self.name]
+        self._closed = True
+        self.writer._open_appender = None
 
 
 @dataclass(frozen=True)
