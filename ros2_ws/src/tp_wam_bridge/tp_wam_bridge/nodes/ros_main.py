@@ -1,0 +1,47 @@
+"""The `main()` every node shares: init, build the node, spin an executor, shut down cleanly.
+
+A configuration problem (bad parameter, unreadable spec or checkpoint) ends the process with exit code 2
+and one clear line instead of a traceback, like any ROS tool given bad arguments.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+
+from tp_wam_bridge.config_io import ConfigError
+
+EXIT_CONFIG = 2
+
+
+def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name: str = "node") -> int:
+    """Create the node with `make_node()` and spin it; `threads` > 1 uses a MultiThreadedExecutor."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = make_node()
+        except (ConfigError, ValueError, FileNotFoundError) as exc:
+            print(f"[{name}] configuration error: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
+        executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            executor.shutdown()
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def exit_with(code: int) -> None:
+    if code:
+        sys.exit(code)
