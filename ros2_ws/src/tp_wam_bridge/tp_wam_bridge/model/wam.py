@@ -93,8 +93,12 @@ WAM_LOWER_RAD = (-2.6, -2.0, -2.8, -0.9, -4.76, -1.6, -3.0)
 WAM_UPPER_RAD = (2.6, 2.0, 2.8, 3.1, 1.24, 1.6, 3.0)
 # Conservative published velocity limits [rad/s] (exported to URDF; the sim does not enforce them).
 WAM_VELOCITY_LIMIT_RAD_S = (0.5, 0.5, 0.5, 0.2, 0.2, 0.2, 0.2)
-# libbarrett stock joint PID torque caps and gains.
+# libbarrett stock joint PID torque caps and gains. libbarrett saturates the controller's output with these
+# caps and adds gravity compensation after it, so they limit the commanded torque on top of gravity.
 WAM_TORQUE_LIMIT_NM = (25.0, 20.0, 15.0, 15.0, 5.0, 5.0, 5.0)
+# Peak joint torque of the motors, gravity compensation included (assumed: not in the public figures; each
+# is at least the joint's largest gravity load with the hand plus its cap, rounded up).
+WAM_MOTOR_LIMIT_NM = (30.0, 60.0, 30.0, 30.0, 8.0, 8.0, 6.0)
 WAM_STOCK_KP = (900.0, 2500.0, 600.0, 500.0, 50.0, 50.0, 8.0)
 WAM_STOCK_KD = (10.0, 20.0, 5.0, 2.0, 0.5, 0.5, 0.05)
 
@@ -135,6 +139,7 @@ class ArmModel:
         stock_kp: Sequence[float],
         stock_kd: Sequence[float],
         joint_axes: Sequence[np.ndarray] | None = None,
+        motor_limit_nm: Sequence[float] = WAM_MOTOR_LIMIT_NM,
     ):
         self.name = name
         self.model = model
@@ -144,7 +149,8 @@ class ArmModel:
         self.lower_rad = np.array(model.lowerPositionLimit, dtype=np.float64)
         self.upper_rad = np.array(model.upperPositionLimit, dtype=np.float64)
         self.armature = np.array(model.armature, dtype=np.float64)
-        self.torque_limit_nm = np.asarray(torque_limit_nm, dtype=np.float64)
+        self.torque_limit_nm = np.asarray(torque_limit_nm, dtype=np.float64)  # commanded torque beside gravity
+        self.motor_limit_nm = np.asarray(motor_limit_nm, dtype=np.float64)  # total, gravity compensation included
         self.stock_kp = np.asarray(stock_kp, dtype=np.float64)
         self.stock_kd = np.asarray(stock_kd, dtype=np.float64)
         # Each joint's rotation axis in its own joint frame (all z for DH joints).
@@ -153,8 +159,8 @@ class ArmModel:
         self.tool_frame = tool_frame
         self.tool_frame_id = model.getFrameId(tool_frame)
         self.link_frame_ids = tuple(model.getFrameId(f) for f in link_frames)
-        for label, arr in (("torque_limit_nm", self.torque_limit_nm), ("stock_kp", self.stock_kp),
-                           ("stock_kd", self.stock_kd)):
+        for label, arr in (("torque_limit_nm", self.torque_limit_nm), ("motor_limit_nm", self.motor_limit_nm),
+                           ("stock_kp", self.stock_kp), ("stock_kd", self.stock_kd)):
             if arr.shape != (self.nq,):
                 raise ValueError(f"{name}: {label} has shape {arr.shape}, expected ({self.nq},)")
 

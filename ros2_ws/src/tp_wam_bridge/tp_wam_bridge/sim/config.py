@@ -1,0 +1,203 @@
+"""Configuration of the simulated cell (frozen dataclasses, loaded from YAML with config_io, saved beside demos).
+
+Lengths in m, angles in rad, times in s. All positions are in the follower's base frame (at the shoulder,
+z up, x forward); the table top lies below the shoulder where the WAM's base plate stands on it.
+`SimCellConfig()` is the default cell; `load_sim_config(path)` reads one from YAML.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+from tp_wam_bridge.config_io import ConfigError, load_yaml
+
+
+def _check_len(values, n: int, key: str) -> None:
+    if len(values) != n:
+        raise ConfigError(key, f"expected {n} values, got {len(values)}")
+
+
+def _check_range(pair, key: str) -> None:
+    if len(pair) != 2 or not pair[0] <= pair[1]:
+        raise ConfigError(key, f"expected [low, high] with low <= high, got {list(pair)}")
+
+
+@dataclass(frozen=True)
+class ArmSimConfig:
+    """One simulated arm: where it starts and its joint friction."""
+
+    initial_q_rad: tuple[float, ...]
+    viscous_damping_nm_s: tuple[float, ...] = (1.5, 1.5, 0.8, 0.8, 0.15, 0.15, 0.05)
+    coulomb_friction_nm: tuple[float, ...] = (1.0, 1.0, 0.5, 0.5, 0.1, 0.1, 0.05)
+
+    def validate(self) -> None:
+        for key in ("initial_q_rad", "viscous_damping_nm_s", "coulomb_friction_nm"):
+            _check_len(getattr(self, key), 7, key)
+        for key in ("viscous_damping_nm_s", "coulomb_friction_nm"):
+            if min(getattr(self, key)) < 0:
+                raise ConfigError(key, "must be >= 0")
+
+
+# Ready pose: hand above the table, pointing down (the IK of the teleoperator starts from here).
+READY_Q_RAD = (0.0, 0.75, 0.0, 1.95, 0.0, 0.44, 0.0)
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    control_period_s: float = 0.002  # 500 Hz: the cell spec's control rate must match
+    substeps: int = 1  # integration steps per control cycle (the control law is held over the cycle)
+    velocity_fault_rad_s: float = 50.0  # a joint faster than this means the simulation diverged
+    follower_with_hand: bool = True
+    leader_wrist_axes: tuple[str, str, str] = ("z", "y", "z")
+    follower: ArmSimConfig = field(default_factory=lambda: ArmSimConfig(READY_Q_RAD))
+    leader: ArmSimConfig = field(default_factory=lambda: ArmSimConfig(READY_Q_RAD))
+
+    def validate(self) -> None:
+        if not self.control_period_s > 0:
+            raise ConfigError("control_period_s", "must be > 0")
+        if self.substeps < 1:
+            raise ConfigError("substeps", f"must be >= 1, got {self.substeps}")
+
+
+@dataclass(frozen=True)
+class HandSimConfig:
+    """The simulated BarrettHand: spread + 3 fingers' proximal joints, driven by velocity commands."""
+
+    velocity_time_constant_s: float = 0.03  # first-order lag of the joint velocity behind the command
+    spread_range_rad: tuple[float, float] = (0.0, 3.14159)
+    finger_range_rad: tuple[float, float] = (0.0, 2.443)
+    contact_angle_rad: float = 1.0  # proximal angle at which the fingers touch the mug handle
+    release_margin_rad: float = 0.3  # opening this far below contact lets go of the handle
+    initial_q_rad: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    def validate(self) -> None:
+        _check_range(self.spread_range_rad, "spread_range_rad")
+        _check_range(self.finger_range_rad, "finger_range_rad")
+        if not self.finger_range_rad[0] < self.contact_angle_rad < self.finger_range_rad[1]:
+            raise ConfigError("contact_angle_rad", "must lie inside finger_range_rad")
+        if not self.velocity_time_constant_s > 0:
+            raise ConfigError("velocity_time_constant_s", "must be > 0")
+
+
+@dataclass(frozen=True)
+class MugGeometry:
+    """A mug: body cylinder from its bottom centre (mug frame: z = axis, x = toward the handle, y = hole axis)."""
+
+    radius_m: float = 0.04
+    height_m: float = 0.10
+    handle_reach_m: float = 0.075  # mug axis to the centre line of the handle's outer bar
+    handle_bottom_m: float = 0.025  # where the handle meets the body (heights above the bottom)
+    handle_top_m: float = 0.085
+    handle_bar_radius_m: float = 0.007
+
+
+@dataclass(frozen=True)
+class TreeGeometry:
+    """A mug tree: a vertical trunk on a foot, one horizontal peg."""
+
+    trunk_radius_m: float = 0.015
+    trunk_height_m: float = 0.36
+    peg_height_m: float = 0.28  # peg axis above the table
+    peg_length_m: float = 0.12
+    peg_radius_m: float = 0.008
+    foot_radius_m: float = 0.07
+
+
+@dataclass(frozen=True)
+class TaskTolerances:
+    # Grasp: the hand's grasp point around the handle's outer bar.
+    grasp_radial_m: float = 0.02  # grasp point to the bar's axis
+    grasp_height_margin_m: float = 0.01  # beyond the bar's ends
+    grasp_yaw_rad: float = 0.52  # closing direction vs the handle's hole axis (either sign)
+    grasp_tilt_rad: float = 0.52  # approach axis vs the mug's axis
+    lift_m: float = 0.03  # mug bottom above the table: carried
+    # Hang: the handle's hole around the peg.
+    hang_lateral_m: float = 0.015  # hole centre to the peg axis, horizontally across the peg
+    hang_vertical_m: float = 0.02  # hole centre to the peg axis, vertically
+    hang_min_along_m: float = 0.02  # along the peg, from the trunk
+    hang_tip_margin_m: float = 0.005  # along the peg, short of its tip
+    hang_angle_rad: float = 0.44  # hole axis vs peg axis (either sign)
+    hang_tilt_rad: float = 0.52  # mug axis vs vertical
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """The mug-hang scene and its randomization (uniform in each range, drawn from the episode seed)."""
+
+    table_height_m: float = -0.35  # table top below the shoulder
+    table_x_m: tuple[float, float] = (-0.25, 1.05)
+    table_y_m: tuple[float, float] = (-0.75, 0.75)
+    mug_x_m: tuple[float, float] = (0.50, 0.60)
+    mug_y_m: tuple[float, float] = (0.13, 0.23)
+    mug_yaw_rad: tuple[float, float] = (-2.1, -1.05)  # direction of the handle (-pi/2: toward -y)
+    tree_x_m: tuple[float, float] = (0.60, 0.66)  # trunk position
+    tree_y_m: tuple[float, float] = (-0.28, -0.22)
+    peg_yaw_rad: tuple[float, float] = (3.0, 3.28)  # peg direction out of the trunk (pi: toward the robot)
+    mug: MugGeometry = field(default_factory=MugGeometry)
+    tree: TreeGeometry = field(default_factory=TreeGeometry)
+    tolerances: TaskTolerances = field(default_factory=TaskTolerances)
+
+    def validate(self) -> None:
+        for key in ("table_x_m", "table_y_m", "mug_x_m", "mug_y_m", "mug_yaw_rad", "tree_x_m", "tree_y_m",
+                    "peg_yaw_rad"):
+            _check_range(getattr(self, key), key)
+
+
+@dataclass(frozen=True)
+class HandGeometry:
+    """Where things are on the hand, in the tool frame (z = approach axis out of the palm)."""
+
+    palm_offset_m: float = 0.10  # palm surface beyond the tool plate
+    palm_radius_m: float = 0.045
+    grasp_offset_m: float = 0.14  # grasp point (between the fingers at contact) beyond the tool plate
+    finger_base_m: float = 0.045  # finger pivots from the palm centre
+    proximal_m: float = 0.06
+    distal_m: float = 0.05
+    finger_radius_m: float = 0.011
+
+
+@dataclass(frozen=True)
+class FrontCameraConfig:
+    """The fixed third-person camera: eye, look-at point and world up."""
+
+    eye_m: tuple[float, float, float] = (1.40, -0.80, 0.38)
+    target_m: tuple[float, float, float] = (0.50, -0.04, -0.22)
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class WristCameraConfig:
+    """The wrist camera, in the tool frame: eye and look-at point; its image 'up' is the tool's -x."""
+
+    eye_m: tuple[float, float, float] = (0.0, -0.14, 0.06)
+    target_m: tuple[float, float, float] = (0.0, 0.0, 0.22)
+    up: tuple[float, float, float] = (-1.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    front: FrontCameraConfig = field(default_factory=FrontCameraConfig)
+    wrist: WristCameraConfig = field(default_factory=WristCameraConfig)
+    near_m: float = 0.02
+    antialias: bool = False  # cv2.LINE_AA: smoother edges, slower
+
+
+@dataclass(frozen=True)
+class SimCellConfig:
+    """The whole simulated cell."""
+
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    hand: HandSimConfig = field(default_factory=HandSimConfig)
+    hand_geometry: HandGeometry = field(default_factory=HandGeometry)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    start_time_s: float = 0.0  # sim time of the first state (bag stamps start here)
+
+    def validate(self) -> None:
+        if self.start_time_s < 0:
+            raise ConfigError("start_time_s", "must be >= 0")
+
+
+def load_sim_config(path: str | os.PathLike) -> SimCellConfig:
+    return load_yaml(SimCellConfig, path)

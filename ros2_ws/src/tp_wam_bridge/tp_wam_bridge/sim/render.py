@@ -1,0 +1,346 @@
+"""Synthetic camera images of the simulated cell, drawn with OpenCV (pinhole model, flat-shaded primitives).
+
+Each camera is a pinhole with the cell spec's intrinsics at its native size. The scene is a list of
+primitives in the world frame (polygons with a normal for Lambert shading, capsules for links, fingers,
+handle, peg and trunk), transformed into the camera, clipped at the near plane, projected and painted far to
+near. Everything in the scene stands on the table, so for a camera above the table the table never hides
+anything: the fixed camera draws its background and table once and reuses them.
+
+Camera frame: x right, y down, z forward (OpenCV convention).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from tp_wam_bridge.cell_spec import CameraSpec
+from tp_wam_bridge.sim.config import HandGeometry, RenderConfig, SceneConfig
+
+LIGHT_DIR = np.array([0.35, 0.25, 0.9]) / np.linalg.norm([0.35, 0.25, 0.9])
+
+# Colours (RGB).
+SKY_TOP, SKY_BOTTOM = (196, 204, 214), (150, 156, 166)
+TABLE = (164, 126, 92)
+TABLE_EDGE = (120, 90, 64)
+TABLE_LINE = (146, 110, 80)
+MUG = (214, 58, 48)
+MUG_INSIDE = (120, 28, 24)
+HANDLE = (236, 120, 40)
+TREE = (70, 120, 70)
+PEG = (240, 210, 60)
+ARM = (200, 200, 206)
+ARM_DARK = (150, 150, 158)
+HAND = (60, 60, 66)
+FINGER = (40, 40, 44)
+OUTLINE = (30, 30, 30)
+
+
+@dataclass(frozen=True)
+class RenderSnapshot:
+    """What a frame shows, taken from the sim state."""
+
+    link_poses: list[tuple[np.ndarray, np.ndarray]]  # follower base + DH frames 1..7 (last = tool)
+    hand_q_rad: np.ndarray  # spread, f1, f2, f3
+    mug_pos: np.ndarray
+    mug_rot: np.ndarray
+    peg_origin: np.ndarray
+    peg_axis: np.ndarray
+
+
+def look_at(eye, target, up) -> tuple[np.ndarray, np.ndarray]:
+    """World-to-camera rotation R (rows = camera axes in the world) and camera position."""
+    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("camera up vector is parallel to its viewing direction")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.vstack([x, y, z]), eye
+
+
+class Camera:
+    """A pinhole camera at its native size with a pose (world -> camera)."""
+
+    def __init__(self, spec: CameraSpec, near_m: float):
+        self.spec = spec
+        k = spec.intrinsics
+        self.fx, self.fy, self.cx, self.cy = k.fx, k.fy, k.cx, k.cy
+        self.width, self.height = spec.width, spec.height
+        self.near_m = near_m
+        self.rot = np.eye(3)
+        self.pos = np.zeros(3)
+
+    def set_pose(self, rot_world_to_cam: np.ndarray, position: np.ndarray) -> None:
+        self.rot, self.pos = rot_world_to_cam, position
+
+    def to_cam(self, points: np.ndarray) -> np.ndarray:
+        return (points - self.pos) @ self.rot.T
+
+    def project(self, cam_points: np.ndarray) -> np.ndarray:
+        z = cam_points[:, 2]
+        return np.column_stack([self.fx * cam_points[:, 0] / z + self.cx, self.fy * cam_points[:, 1] / z + self.cy])
+
+
+def _clip_polygon(points: np.ndarray, near: float) -> np.ndarray:
+    """Sutherland-Hodgman clipping of a camera-frame polygon against z >= near."""
+    inside = points[:, 2] >= near
+    if inside.all():
+        return points
+    if not inside.any():
+        return points[:0]
+    out = []
+    n = len(points)
+    for i in range(n):
+        a, b = points[i], points[(i + 1) % n]
+        ina, inb = a[2] >= near, b[2] >= near
+        if ina:
+            out.append(a)
+        if ina != inb:
+            t = (near - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out)
+
+
+def _clip_segment(a: np.ndarray, b: np.ndarray, near: float):
+    if a[2] < near and b[2] < near:
+        return None
+    if a[2] < near:
+        a = a + (near - a[2]) / (b[2] - a[2]) * (b - a)
+    elif b[2] < near:
+        b = b + (near - b[2]) / (a[2] - b[2]) * (a - b)
+    return a, b
+
+
+def _shade(color, normal: np.ndarray | None) -> tuple[int, int, int]:
+    if normal is None:
+        return color
+    k = 0.55 + 0.45 * max(0.0, float(normal @ LIGHT_DIR))
+    return tuple(int(c * k) for c in color)
+
+
+def _circle(center: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, radius: float, n: int) -> np.ndarray:
+    ang = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return center + radius * (np.outer(np.cos(ang), axis_u) + np.outer(np.sin(ang), axis_v))
+
+
+class Painter:
+    """Collects world-frame primitives for one camera and paints them far to near."""
+
+    def __init__(self, camera: Camera, antialias: bool):
+        self.camera = camera
+        self.items: list[tuple[float, int, tuple]] = []
+        self.line_type = cv2.LINE_AA if antialias else cv2.LINE_8
+        self._order = 0
+
+    def polygon(self, world: np.ndarray, color, normal: np.ndarray | None = None, outline: bool = False) -> None:
+        cam = self.camera.to_cam(world)
+        if normal is not None:
+            # Back faces of closed shapes are hidden by their front faces; skip them.
+            view = world.mean(axis=0) - self.camera.pos
+            if float(normal @ view) > 0:
+                return
+        cam = _clip_polygon(cam, self.camera.near_m)
+        if len(cam) < 3:
+            return
+        self._add(float(cam[:, 2].mean()), ("poly", cam, _shade(color, normal), outline))
+
+    def capsule(self, a: np.ndarray, b: np.ndarray, radius_m: float, color, outline: bool = True) -> None:
+        cam = self.camera.to_cam(np.vstack([a, b]))
+        seg = _clip_segment(cam[0], cam[1], self.camera.near_m)
+        if seg is None:
+            return
+        self._add(float(0.5 * (seg[0][2] + seg[1][2])), ("capsule", seg, radius_m, color, outline))
+
+    def _add(self, depth: float, item: tuple) -> None:
+        self._order += 1
+        self.items.append((depth, self._order, item))
+
+    def paint(self, image: np.ndarray, by_depth: bool = True) -> np.ndarray:
+        """Paint far to near (by_depth) or in the order added (coplanar layers such as the table's)."""
+        cam = self.camera
+        items = sorted(self.items, key=lambda it: (-it[0], it[1])) if by_depth else self.items
+        for _, _, item in items:
+            if item[0] == "poly":
+                _, pts, color, outline = item
+                px = np.round(cam.project(pts) * 16).astype(np.int32)  # 4 fractional bits
+                cv2.fillPoly(image, [px], color, self.line_type, shift=4)
+                if outline:
+                    cv2.polylines(image, [px], True, OUTLINE, 1, self.line_type, shift=4)
+            else:
+                _, (a, b), radius, color, outline = item
+                self._capsule(image, a, b, radius, color, outline)
+        return image
+
+    def _capsule(self, image: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float, color, outline: bool):
+        """A capsule as its silhouette: a trapezoid between two end discs, each end sized by its own depth."""
+        cam = self.camera
+        pts = cam.project(np.vstack([a, b]))
+        r = radius * cam.fx / np.array([a[2], b[2]])
+        d = pts[1] - pts[0]
+        length = float(np.hypot(d[0], d[1]))
+        layers = ((OUTLINE, 1.0), (color, 0.0)) if outline and r.max() >= 2.0 else ((color, 0.0),)
+        for col, grow in layers:
+            rr = r + grow
+            if length > 1e-6:
+                n = np.array([-d[1], d[0]]) / length
+                quad = np.array([pts[0] + n * rr[0], pts[1] + n * rr[1], pts[1] - n * rr[1], pts[0] - n * rr[0]])
+                cv2.fillConvexPoly(image, np.round(quad * 16).astype(np.int32), col, self.line_type, shift=4)
+            for k in (0, 1):
+                center = (int(round(pts[k, 0] * 16)), int(round(pts[k, 1] * 16)))
+                cv2.circle(image, center, int(round(rr[k] * 16)), col, -1, self.line_type, shift=4)
+
+
+class CellRenderer:
+    """Draws the simulated cell for the front (fixed) and wrist cameras of the cell spec."""
+
+    def __init__(self, cameras: tuple[CameraSpec, ...], render: RenderConfig, scene: SceneConfig,
+                 hand: HandGeometry):
+        self.render_config, self.scene_config, self.hand = render, scene, hand
+        self.cameras = {c.name: Camera(c, render.near_m) for c in cameras}
+        for required in ("front", "wrist"):
+            if required not in self.cameras:
+                raise ValueError(f"the simulated cell renders cameras 'front' and 'wrist'; the cell spec has "
+                                 f"{sorted(self.cameras)}")
+        f = render.front
+        self.cameras["front"].set_pose(*look_at(f.eye_m, f.target_m, f.up))
+        self._front_background = None
+
+    # -------------------------------------------------------------------- public
+    def render(self, camera_name: str, snap: RenderSnapshot) -> np.ndarray:
+        if camera_name not in self.cameras:
+            raise ValueError(f"no camera {camera_name!r} (cameras: {sorted(self.cameras)})")
+        cam = self.cameras[camera_name]
+        if camera_name == "front":
+            if self._front_background is None:
+                self._front_background = self._static_image(cam)
+            image = self._front_background.copy()
+        else:
+            tool_pos, tool_rot = snap.link_poses[-1]
+            w = self.render_config.wrist
+            eye = tool_pos + tool_rot @ np.asarray(w.eye_m)
+            target = tool_pos + tool_rot @ np.asarray(w.target_m)
+            cam.set_pose(*look_at(eye, target, tool_rot @ np.asarray(w.up)))
+            image = self._static_image(cam)
+        painter = Painter(cam, self.render_config.antialias)
+        self._tree(painter, snap)
+        self._mug(painter, snap)
+        self._arm(painter, snap)
+        return painter.paint(image)
+
+    # -------------------------------------------------------------------- static parts
+    def _static_image(self, cam: Camera) -> np.ndarray:
+        h, w = cam.height, cam.width
+        ramp = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
+        top, bottom = np.array(SKY_TOP, np.float32), np.array(SKY_BOTTOM, np.float32)
+        image = np.broadcast_to((top * (1 - ramp) + bottom * ramp).astype(np.uint8), (h, w, 3)).copy()
+        painter = Painter(cam, self.render_config.antialias)
+        self._table(painter)
+        return painter.paint(image, by_depth=False)
+
+    def _table(self, p: Painter) -> None:
+        c = self.scene_config
+        z = c.table_height_m
+        (x0, x1), (y0, y1) = c.table_x_m, c.table_y_m
+        top = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]])
+        thickness = 0.04
+        for a, b, normal in ((0, 1, (0, -1, 0)), (1, 2, (1, 0, 0)), (2, 3, (0, 1, 0)), (3, 0, (-1, 0, 0))):
+            side = np.array([top[a], top[b], top[b] - [0, 0, thickness], top[a] - [0, 0, thickness]])
+            p.polygon(side, TABLE_EDGE, np.array(normal, dtype=float))
+        p.polygon(top, TABLE, Z_UP)
+        self._mat_and_base(p)
+        # Grid lines every 0.1 m give the wrist camera texture to see motion against (drawn as thin strips).
+        painter_items = []
+        for x in np.arange(np.ceil(x0 * 10) / 10, x1, 0.1):
+            painter_items.append((np.array([x, y0, z]), np.array([x, y1, z])))
+        for y in np.arange(np.ceil(y0 * 10) / 10, y1, 0.1):
+            painter_items.append((np.array([x0, y, z]), np.array([x1, y, z])))
+        for a, b in painter_items:
+            p.capsule(a + [0, 0, 1e-4], b + [0, 0, 1e-4], 0.002, TABLE_LINE, outline=False)
+
+    def _mat_and_base(self, p: Painter) -> None:
+        """A placemat under the mug region and the WAM's base plate."""
+        c = self.scene_config
+        z = c.table_height_m
+        mx, my = c.mug_x_m, c.mug_y_m
+        mat = np.array([[mx[0] - 0.1, my[0] - 0.1, z], [mx[1] + 0.1, my[0] - 0.1, z], [mx[1] + 0.1, my[1] + 0.1, z],
+                        [mx[0] - 0.1, my[1] + 0.1, z]]) + [0, 0, 2e-4]
+        p.polygon(mat, (222, 214, 190), Z_UP)
+        base = _circle(np.array([0, 0, z + 3e-4]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), 0.12, 16)
+        p.polygon(base, (90, 90, 96), Z_UP)
+
+    # -------------------------------------------------------------------- dynamic parts
+    def _tree(self, p: Painter, snap: RenderSnapshot) -> None:
+        t = self.scene_config.tree
+        z0 = self.scene_config.table_height_m
+        trunk_base = np.array([snap.peg_origin[0], snap.peg_origin[1], z0])
+        foot = _circle(trunk_base + [0, 0, 0.012], np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), t.foot_radius_m, 14)
+        p.polygon(foot, TREE, Z_UP)
+        p.capsule(trunk_base, trunk_base + [0, 0, t.trunk_height_m], t.trunk_radius_m, TREE)
+        tip = snap.peg_origin + snap.peg_axis * (t.trunk_radius_m + t.peg_length_m)
+        p.capsule(snap.peg_origin, tip, t.peg_radius_m, PEG)
+
+    def _mug(self, p: Painter, snap: RenderSnapshot) -> None:
+        m = self.scene_config.mug
+        pos, rot = snap.mug_pos, snap.mug_rot
+        if pos[2] < self.scene_config.table_height_m - 0.5:
+            return  # fell off the table, out of view
+        n = 14
+        ex, ey, ez = rot[:, 0], rot[:, 1], rot[:, 2]
+        bottom = _circle(pos, ex, ey, m.radius_m, n)
+        top = bottom + ez * m.height_m
+        for i in range(n):
+            j = (i + 1) % n
+            quad = np.array([bottom[i], bottom[j], top[j], top[i]])
+            normal = 0.5 * (bottom[i] + bottom[j]) - pos
+            normal -= ez * float(normal @ ez)
+            p.polygon(quad, MUG, normal / np.linalg.norm(normal))
+        p.polygon(top, MUG_INSIDE, ez)
+        # Handle: a rounded loop in the mug's x-z plane, out to the outer bar.
+        r, reach = m.radius_m, m.handle_reach_m
+        z_lo, z_hi = m.handle_bottom_m, m.handle_top_m
+        bend = 0.012
+        loop = [(r - 0.004, z_hi), (reach - bend, z_hi), (reach, z_hi - bend), (reach, z_lo + bend),
+                (reach - bend, z_lo), (r - 0.004, z_lo)]
+        pts = [pos + ex * x + ez * z for x, z in loop]
+        for a, b in zip(pts[:-1], pts[1:]):
+            p.capsule(a, b, m.handle_bar_radius_m, HANDLE)
+
+    def _arm(self, p: Painter, snap: RenderSnapshot) -> None:
+        poses = snap.link_poses
+        origins = [pos for pos, _ in poses]
+        # Skeleton: base -> shoulder -> elbow (DH 3) -> wrist (DH 5) -> tool; the elbow offset shows.
+        chain = [origins[0] - [0, 0, 0.30], origins[0], origins[3], origins[4], origins[5], origins[7]]
+        radii = [0.07, 0.06, 0.045, 0.045, 0.04]
+        for (a, b), radius in zip(zip(chain[:-1], chain[1:]), radii):
+            if np.linalg.norm(b - a) > 1e-6:
+                p.capsule(a, b, radius, ARM)
+        for k in (0, 3):
+            p.capsule(origins[k] - poses[k][1][:, 2] * 0.06, origins[k] + poses[k][1][:, 2] * 0.06, 0.065, ARM_DARK)
+        self._hand(p, *poses[-1], snap.hand_q_rad)
+
+    def _hand(self, p: Painter, tool_pos: np.ndarray, tool_rot: np.ndarray, hand_q: np.ndarray) -> None:
+        g = self.hand
+        ex, ey, ez = tool_rot[:, 0], tool_rot[:, 1], tool_rot[:, 2]
+        palm_lo, palm_hi = tool_pos + ez * 0.02, tool_pos + ez * g.palm_offset_m
+        p.capsule(palm_lo, palm_hi, g.palm_radius_m, HAND)
+        spread = float(hand_q[0])
+        # Finger 3 is fixed opposite fingers 1 and 2, which turn apart by the spread angle.
+        bases = ((1, spread / 2), (1, -spread / 2), (-1, 0.0))
+        offsets = (0.022, -0.022, 0.0)
+        for k, ((side, turn), off) in enumerate(zip(bases, offsets)):
+            prox = float(hand_q[1 + k])
+            dist = 0.35 + prox / 3.0  # the distal joint follows the proximal one (drawn only)
+            inward = -side * (np.cos(turn) * ex + np.sin(turn) * ey)
+            base = palm_hi + side * g.finger_base_m * ex + off * ey
+            knuckle = base + g.proximal_m * (np.cos(prox) * ez + np.sin(prox) * inward)
+            tip = knuckle + g.distal_m * (np.cos(prox + dist) * ez + np.sin(prox + dist) * inward)
+            p.capsule(base, knuckle, g.finger_radius_m, FINGER)
+            p.capsule(knuckle, tip, g.finger_radius_m * 0.9, FINGER)
+
+
+Z_UP = np.array([0.0, 0.0, 1.0])
