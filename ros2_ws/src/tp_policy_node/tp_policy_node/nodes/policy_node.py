@@ -1,0 +1,246 @@
+"""policy: a trained Temporal Policy on the cell, as a ROS 2 lifecycle node.
+
+    ros2 run tp_policy_node policy --ros-args -p ckpt:=runs/mug/checkpoints/LATEST
+
+configure: load the checkpoint, declare the `topics.*` parameters with the checkpoint's cell spec as
+defaults, build the resampler and subscribe (cameras with sensor-data QoS). activate: a timer at `rate_hz`
+on its own callback group publishes one ActionChunk per tick, stamped with its observation time and its
+measured latency. deactivate: the timer stops and the lifecycle publisher refuses to publish. With
+`autostart` (default) the node configures and activates itself; `autostart:=false` leaves that to a
+lifecycle manager (`ros2 lifecycle set /policy configure`).
+
+All decisions are in tp_policy_node.serve (parameters, routing, the tick), tested without ROS.
+"""
+
+from __future__ import annotations
+
+import gc
+
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from sensor_msgs.msg import CompressedImage, Image, JointState
+from tp_msgs.msg import ActionChunk, HandCommand
+
+from tp_policy_node.serve.inputs import PolicyInputs, input_routes
+from tp_policy_node.serve.params import (
+    PolicyNodeParams,
+    check_sampler,
+    check_topics,
+    execute_steps_for,
+    resolve_device,
+    topic_defaults,
+)
+from tp_policy_node.serve.throttle import WarningThrottle
+from tp_policy_node.serve.ticker import PolicyTicker, TickSettings, warmup_observation
+from tp_wam_bridge.cell_spec import load_cell_spec
+from tp_wam_bridge.config_io import ConfigError
+from tp_wam_bridge.msgs.convert import chunk_to_msg
+from tp_wam_bridge.nodes.ros_factory import RclpyFactory
+from tp_wam_bridge.nodes.ros_main import exit_with, run_node
+from tp_wam_bridge.nodes.ros_params import current_values, declare_params, on_set_validator
+from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
+from tp_wam_bridge.serve.params import apply_updates, params_from_values
+
+# Joint states arrive at 500 Hz: a deep queue rides out the moments the GIL is busy with inference.
+JOINT_QOS_DEPTH = 100
+
+
+class PolicyNode(LifecycleNode):
+    def __init__(self, **kwargs):
+        super().__init__("policy", **kwargs)
+        declare_params(self, PolicyNodeParams)
+        self.params: PolicyNodeParams | None = None  # set while configured
+        self.factory = RclpyFactory()
+        self.throttle = WarningThrottle()
+        self._tick_group = MutuallyExclusiveCallbackGroup()  # inference never blocks the inputs
+        self._input_group = MutuallyExclusiveCallbackGroup()  # one at a time: stamps stay in order per topic
+        self._subscriptions: list = []
+        self._topic_params: list[str] = []
+        self._chunk_pub = None
+        self._timer = None
+        self.policy = None
+        self.inputs: PolicyInputs | None = None
+        self.ticker: PolicyTicker | None = None
+        on_set_validator(self, self._on_parameter_change, self.get_logger())
+
+    # ------------------------------------------------------------------ parameters
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_parameter_change(self, updates: dict) -> None:
+        if any(name in self._topic_params for name in updates):
+            raise ConfigError(next(n for n in updates if n in self._topic_params),
+                              "topics are fixed while configured (cleanup first)")
+        if self.params is None:  # unconfigured: anything goes that validates; configure reads it afresh
+            params_from_values(PolicyNodeParams, {**current_values(self, PolicyNodeParams), **updates})
+            return
+        new = apply_updates(self.params, updates, running=True)
+        if new.execute_steps != self.params.execute_steps:
+            execute_steps_for(new, self.policy.spec)
+        if new.sampler != self.params.sampler:
+            check_sampler(new, self.policy.method_name)
+        self.params = new
+        self.get_logger().info(f"parameters now: nfe={new.nfe} sampler={new.sampler or 'default'} "
+                               f"noise_scale={new.noise_scale} execute_steps={new.execute_steps or 'checkpoint'}")
+
+    def _settings(self) -> TickSettings:
+        p = self.params
+        return TickSettings(
+            nfe=p.nfe,
+            sampler=p.sampler or None,
+            noise_scale=p.noise_scale,
+            execute_steps=execute_steps_for(p, self.policy.spec),
+            max_input_delay_s=p.max_input_delay_s,
+        )
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._configure()
+        except Exception as exc:  # a bad checkpoint/parameter must leave the node unconfigured, and say why
+            self.get_logger().error(f"configure failed: {type(exc).__name__}: {exc}")
+            self._release()
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
+        from tp_policy_node.data.resampler import Resampler
+        from tp_policy_node.policy import Policy  # torch loads here, not at import
+
+        params = params_from_values(PolicyNodeParams, current_values(self, PolicyNodeParams))
+        params.require_ckpt()
+        device = resolve_device(params.device)
+        self.policy = Policy.from_checkpoint(params.ckpt, device=device)
+        spec = self.policy.spec
+        if params.spec:
+            problems = spec.mismatch(load_cell_spec(params.spec))
+            if problems:
+                raise ConfigError(
+                    "spec", f"the checkpoint does not fit cell spec {params.spec!r}: {'; '.join(problems)}"
+                )
+        check_sampler(params, self.policy.method_name)
+        execute_steps_for(params, spec)
+
+        defaults = topic_defaults(spec)
+        topics = {}
+        for name, default in defaults.items():
+            topics[name] = self.declare_parameter(name, default).value
+            self._topic_params.append(name)
+        check_topics(topics)
+
+        resampler = Resampler(spec)
+        self.inputs = PolicyInputs(resampler)
+        self.ticker = PolicyTicker(self.policy, self.inputs, clock=self._now_s)
+        for topic, (kind, name) in input_routes(topics).items():
+            self._subscribe(topic, kind, name)
+        self._chunk_pub = self.create_lifecycle_publisher(ActionChunk, topics["topics.action_chunk"], reliable(10))
+        self.params = params
+        self.throttle = WarningThrottle(params.warn_period_s)
+        if params.warmup:
+            obs = warmup_observation(spec)
+            out = self.policy.act(obs, nfe=params.nfe, sampler=params.sampler or None, noise_scale=params.noise_scale)
+            self.get_logger().info(f"warm-up inference: {out.latency_s * 1000:.1f} ms on {device}")
+        inputs = ", ".join(f"{k.removeprefix('topics.')}={v}" for k, v in topics.items())
+        self.get_logger().info(f"configured {params.ckpt} ({self.policy.method_name}, {spec.name}); {inputs}")
+
+    def _subscribe(self, topic: str, kind: str, name: str) -> None:
+        def receive_time() -> float:
+            return self._now_s()
+
+        if kind == "joint":
+            def callback(msg, source=name, topic=topic):
+                self._report(self.inputs.on_joint_state(source, msg, receive_time(), topic), source)
+            sub = self.create_subscription(JointState, topic, callback, reliable(JOINT_QOS_DEPTH),
+                                           callback_group=self._input_group)
+        elif kind == "applied":
+            def callback(msg, topic=topic):
+                self._report(self.inputs.on_hand_command_applied(msg, receive_time(), topic), "hand_command_applied")
+            sub = self.create_subscription(HandCommand, topic, callback, reliable(10), callback_group=self._input_group)
+        else:
+            msg_type = CompressedImage if topic.endswith("/compressed") else Image
+
+            def callback(msg, camera=name, topic=topic):
+                self._report(self.inputs.on_image(camera, msg, receive_time(), topic), f"camera {camera}")
+            sub = self.create_subscription(msg_type, topic, callback, sensor_data(), callback_group=self._input_group)
+        self._subscriptions.append(sub)
+
+    def _report(self, problem: str | None, key: str) -> None:
+        if problem is not None:
+            suffix = self.throttle.check("input " + key, self._now_s())
+            if suffix is not None:
+                self.get_logger().warning(problem + suffix)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick, callback_group=self._tick_group)
+        self.get_logger().info(f"active: publishing chunks at {self.params.rate_hz} Hz")
+        return super().on_activate(state)  # enables the lifecycle publisher
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        self.get_logger().info("inactive: no chunks are published")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        for sub in self._subscriptions:
+            self.destroy_subscription(sub)
+        self._subscriptions.clear()
+        if self._chunk_pub is not None:
+            self.destroy_lifecycle_publisher(self._chunk_pub)
+            self._chunk_pub = None
+        for name in self._topic_params:
+            if self.has_parameter(name):
+                self.undeclare_parameter(name)
+        self._topic_params.clear()
+        self.params, self.policy, self.inputs, self.ticker = None, None, None, None
+        gc.collect()  # give the checkpoint's memory back before a new one is loaded
+
+    # ------------------------------------------------------------------ the tick
+    def _tick(self) -> None:
+        if self.ticker is None or self.params is None:
+            return
+        outcome = self.ticker.tick(self._settings())
+        if outcome.chunk is not None:
+            chunk = outcome.chunk
+            msg = chunk_to_msg(self.factory, chunk)
+            # latency up to the publish call, conversion included (ActionChunk.inference_latency_s)
+            msg.inference_latency_s = max(chunk.inference_latency_s, self._now_s() - chunk.stamp_s)
+            self._chunk_pub.publish(msg)
+            self.throttle.clear()
+        elif outcome.problem is not None:
+            suffix = self.throttle.check(outcome.key, self._now_s())
+            if suffix is not None:
+                self.get_logger().warning(f"no chunk: {outcome.problem}{suffix}")
+
+
+def make_node(**kwargs) -> PolicyNode:
+    node = PolicyNode(**kwargs)
+    params = params_from_values(PolicyNodeParams, current_values(node, PolicyNodeParams))
+    if params.autostart:
+        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            node.get_logger().error("autostart: configure failed; the node stays unconfigured (see above)")
+        elif node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            node.get_logger().error("autostart: activate failed")
+    return node
+
+
+def main(args=None) -> None:
+    # One thread per callback group (inputs, tick) plus one for lifecycle and parameter services.
+    exit_with(run_node(make_node, args=args, threads=3, name="policy"))
+
+
+if __name__ == "__main__":
+    main()
+

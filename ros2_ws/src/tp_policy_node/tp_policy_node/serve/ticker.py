@@ -1,0 +1,130 @@
+"""One policy tick: the newest complete observation -> the policy -> an ActionChunk, or why not.
+
+The observation is taken at the resampler's `ready_time_s()`: the newest grid tick at which every input
+has arrived, so the live window equals the one the converter cuts from a bag at that tick (no train/serve
+skew). The chunk is stamped with that observation time; its latency is measured from the observation
+time to the moment the chunk is handed to the publisher (what tp_msgs/ActionChunk defines), so the
+executor can skip the steps that are already in the past.
+
+No chunk comes out when an input is missing, stale (the newest complete tick lags the clock by more than
+`max_input_delay_s`: some stream stopped), malformed, or when no new tick completed since the last chunk;
+the outcome names the input so the node can warn about exactly that.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from tp_policy_node.data.observation import Observation
+from tp_policy_node.data.resampler import NotReady
+from tp_policy_node.serve.inputs import PolicyInputs
+from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.msgs.convert import ChunkData, MessageError
+
+
+def warmup_observation(spec: CellSpec, stamp_s: float = 0.0) -> Observation:
+    """A well-formed observation of the spec's shapes (zeros), to run the policy once before the first tick."""
+    w = spec.windows
+    images = {
+        c.name: np.zeros((w.obs_window, c.policy_height, c.policy_width, 3), dtype=np.uint8)
+        for c in spec.policy_cameras
+    }
+    return Observation(
+        stamp_s=stamp_s,
+        state_history=np.zeros((w.horizon, spec.state_dim)),
+        low_dim=np.zeros((w.obs_window, spec.low_dim_dim)),
+        images=images,
+    )
+
+
+class ChunkPolicy(Protocol):
+    """What the tick needs from `tp_policy_node.policy` (the inference object)."""
+
+    def act(self, obs: Observation, nfe: int | None = None, sampler: str | None = None,
+            noise_scale: float | None = None) -> Any: ...
+
+    def to_chunk(self, obs: Observation, out: Any, sequence: int) -> ChunkData: ...
+
+
+@dataclass(frozen=True)
+class TickSettings:
+    nfe: int | None = 10
+    sampler: str | None = None  # None: the method's default
+    noise_scale: float | None = 1.0
+    execute_steps: int = 0  # 0: the checkpoint's
+    max_input_delay_s: float = 0.3
+
+
+@dataclass(frozen=True)
+class TickOutcome:
+    chunk: ChunkData | None
+    problem: str | None = None  # why there is no chunk; None with a chunk or when nothing new arrived
+    key: str = ""  # what the problem is about (an input name, 'policy'): the warning-throttle key
+    observation_s: float | None = None
+    compute_s: float = 0.0  # time spent in the policy
+
+
+class PolicyTicker:
+    """Builds observations from live inputs and runs the policy on them (thread-safe with the inputs' lock)."""
+
+    def __init__(self, policy: ChunkPolicy, inputs: PolicyInputs, clock: Callable[[], float] = time.time):
+        self.policy = policy
+        self.inputs = inputs
+        self.clock = clock
+        self.sequence = 0
+        self.last_observation_s: float | None = None
+        self.skipped_no_new = 0
+
+    def _stale_input(self, now_s: float) -> tuple[str, str, float]:
+        newest = self.inputs.resampler.newest_stamps()
+        name = min((n for n, t in newest.items() if t is not None), key=lambda n: newest[n])
+        return name, self.inputs.resampler.inputs[name], now_s - newest[name]
+
+    def tick(self, settings: TickSettings) -> TickOutcome:
+        resampler = self.inputs.resampler
+        now = self.clock()
+        with self.inputs.lock:
+            ready = resampler.ready_time_s()
+            if ready is None:
+                missing = [n for n, t in resampler.newest_stamps().items() if t is None]
+                topics = ", ".join(f"{n} ({resampler.inputs[n]})" for n in missing)
+                return TickOutcome(None, f"no data yet from {topics}", key="missing " + ",".join(missing))
+            if now - ready > settings.max_input_delay_s:
+                name, topic, age = self._stale_input(now)
+                return TickOutcome(
+                    None,
+                    f"stale input {name} ({topic}): newest message {age:.3f} s old, the newest complete "
+                    f"observation is {now - ready:.3f} s old (limit {settings.max_input_delay_s:.3f} s)",
+                    key=f"stale {name}",
+                    observation_s=ready,
+                )
+            if self.last_observation_s is not None and ready <= self.last_observation_s:
+                self.skipped_no_new += 1
+                return TickOutcome(None, None, key="no new observation", observation_s=ready)
+            try:
+                obs = resampler.observation(ready)
+            except (MessageError, ValueError) as exc:
+                return TickOutcome(None, f"cannot build the observation at t={ready:.3f} s: {exc}", key="observation")
+        if isinstance(obs, NotReady):
+            return TickOutcome(None, str(obs), key=f"not ready {obs.input}", observation_s=ready)
+        t0 = time.perf_counter()
+        try:
+            out = self.policy.act(obs, nfe=settings.nfe, sampler=settings.sampler, noise_scale=settings.noise_scale)
+            chunk = self.policy.to_chunk(obs, out, self.sequence)
+        except ValueError as exc:  # the policy refuses NaN / malformed observations with a ValueError
+            return TickOutcome(None, f"policy refused the observation at t={obs.stamp_s:.3f} s: {exc}",
+                               key="policy", observation_s=obs.stamp_s)
+        compute = time.perf_counter() - t0
+        changes = {"inference_latency_s": max(0.0, self.clock() - chunk.stamp_s)}
+        if settings.execute_steps:
+            changes["execute_steps"] = settings.execute_steps
+        chunk = dataclasses.replace(chunk, **changes)
+        self.sequence += 1
+        self.last_observation_s = obs.stamp_s
+        return TickOutcome(chunk, None, key="", observation_s=obs.stamp_s, compute_s=compute)
