@@ -1,0 +1,79 @@
+"""Replay a recorded demo against the simulated WAM, through the real bridge (and optionally the policy).
+
+    ros2 launch tp_wam_bridge replay.launch.py bag:=demos/demo_012
+    ros2 launch tp_wam_bridge replay.launch.py bag:=demos/demo_012 ckpt:=runs/mug/checkpoints/LATEST \
+        record:=replays/demo_012
+    python3 tools/compare_replay.py replays/demo_012        # simulated vs recorded follower, per joint
+
+`ros2 bag play --clock` drives the clock; the recorded leader stream drives the simulated follower through
+the bridge; the recorded cameras feed the policy (see tp_wam_bridge/serve/launch_plan.py for the topic
+moves). `tools/replay.py BAG` does the same in one process, in lockstep, without ROS.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, LogInfo, OpaqueFunction, TimerAction
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch_ros.actions import LifecycleNode, Node, SetParameter
+from launch_ros.parameter_descriptions import ParameterValue
+
+
+def _bag_processes(context):
+    from tp_wam_bridge.cell_spec import load_cell_spec
+    from tp_wam_bridge.serve.launch_plan import (
+        bag_play_command,
+        bag_record_command,
+        replay_record_topics,
+    )
+
+    spec = load_cell_spec(LaunchConfiguration("spec").perform(context))
+    bag = LaunchConfiguration("bag").perform(context)
+    if not bag:
+        raise RuntimeError("replay.launch.py needs bag:=<recorded demo bag>")
+    rate = float(LaunchConfiguration("rate").perform(context))
+    play = bag_play_command(bag, spec, rate=rate)
+    actions = [LogInfo(msg=f"replaying: {' '.join(play)}")]
+    out = LaunchConfiguration("record").perform(context)
+    if out:
+        rec = bag_record_command(out, replay_record_topics(spec), use_sim_time=True)
+        actions += [LogInfo(msg=f"recording the replay: {' '.join(rec)}"), ExecuteProcess(cmd=rec, output="screen")]
+    # Give the simulator, the bridge and the recorder time to come up before the first message.
+    delay = float(LaunchConfiguration("start_delay").perform(context))
+    actions.append(TimerAction(period=delay, actions=[ExecuteProcess(cmd=play, output="screen")]))
+    return actions
+
+
+def generate_launch_description():
+    arg = LaunchConfiguration
+    string = lambda name: ParameterValue(arg(name), value_type=str)  # noqa: E731
+    ckpt_given = IfCondition(PythonExpression(["'", arg("ckpt"), "' != ''"]))
+    return LaunchDescription([
+        DeclareLaunchArgument("bag", description="the recorded demo (a rosbag2 folder)"),
+        DeclareLaunchArgument("spec", default_value="cell_sim", description="cell spec the demo was recorded with"),
+        DeclareLaunchArgument("rate", default_value="1.0", description="playback rate"),
+        DeclareLaunchArgument("start_delay", default_value="3.0", description="seconds before playback starts"),
+        DeclareLaunchArgument("ckpt", default_value="", description="also run this checkpoint on the replay"),
+        DeclareLaunchArgument("device", default_value="cpu", description="policy torch device"),
+        DeclareLaunchArgument("record", default_value="", description="record the replay into this bag"),
+        DeclareLaunchArgument("bridge_config", default_value="", description="bridge gains/limits YAML"),
+        SetParameter(name="use_sim_time", value=True),
+        OpaqueFunction(function=_bag_processes),
+        Node(
+            package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
+            parameters=[{
+                "spec": string("spec"),
+                "clock": "follow",
+                "cameras": False,  # the recorded cameras are replayed
+                "leader": "recorded",  # follows /recorded<leader topic>, where the bag's leader is replayed
+            }],
+        ),
+        Node(
+            package="tp_wam_bridge", executable="bridge", name="bridge", output="screen",
+            parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config")}],
+        ),
+        LifecycleNode(
+            package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
+            condition=ckpt_given,
+            parameters=[{"ckpt": string("ckpt"), "device": string("device"), "spec": string("spec")}],
+        ),
+    ])

@@ -1,0 +1,75 @@
+"""The simulated WAM cell on ROS: sim_cell (arms, hand, scene, cameras), the bridge, optionally the policy.
+
+    ros2 launch tp_wam_bridge sim_cell.launch.py                       # teleop-ready simulated cell
+    ros2 launch tp_wam_bridge sim_cell.launch.py ckpt:=runs/mug/checkpoints/LATEST
+    ros2 launch tp_wam_bridge sim_cell.launch.py use_sim_time:=true real_time_factor:=0.5
+    ros2 launch tp_wam_bridge sim_cell.launch.py operator:=ph record:=demos/sim_000
+
+The bridge and the policy are the very nodes that run on the real cell; only the backend differs.
+With use_sim_time:=true the simulator is the clock (/clock) and may run slower than real time.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, LogInfo, OpaqueFunction
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch_ros.actions import LifecycleNode, Node, SetParameter
+from launch_ros.parameter_descriptions import ParameterValue
+
+
+def _record(context):
+    out = LaunchConfiguration("record").perform(context)
+    if not out:
+        return []
+    from tp_wam_bridge.cell_spec import load_cell_spec
+    from tp_wam_bridge.serve.launch_plan import bag_record_command, spec_topics
+
+    spec = load_cell_spec(LaunchConfiguration("spec").perform(context))
+    sim_time = LaunchConfiguration("use_sim_time").perform(context).lower() == "true"
+    cmd = bag_record_command(out, spec_topics(spec), use_sim_time=sim_time)
+    return [LogInfo(msg=f"recording: {' '.join(cmd)}"), ExecuteProcess(cmd=cmd, output="screen")]
+
+
+def generate_launch_description():
+    arg = LaunchConfiguration
+    string = lambda name: ParameterValue(arg(name), value_type=str)  # noqa: E731 - never YAML-parse paths
+    ckpt_given = IfCondition(PythonExpression(["'", arg("ckpt"), "' != ''"]))
+    sim_clock = PythonExpression(["'sim' if '", arg("use_sim_time"), "'.lower() == 'true' else 'wall'"])
+    return LaunchDescription([
+        DeclareLaunchArgument("spec", default_value="cell_sim", description="cell spec (built-in name or YAML)"),
+        DeclareLaunchArgument("seed", default_value="0", description="scene seed (mug and peg placement)"),
+        DeclareLaunchArgument("ckpt", default_value="", description="checkpoint to run; '' = no policy"),
+        DeclareLaunchArgument("device", default_value="cpu", description="policy torch device"),
+        DeclareLaunchArgument("nfe", default_value="10", description="policy integration steps"),
+        DeclareLaunchArgument("use_sim_time", default_value="false",
+                              description="the simulator publishes /clock and every node follows it"),
+        DeclareLaunchArgument("real_time_factor", default_value="1.0",
+                              description="simulated seconds per wall second (with use_sim_time:=true)"),
+        DeclareLaunchArgument("operator", default_value="none",
+                              description="none | ph | mh: the scripted teleoperator drives the leader"),
+        DeclareLaunchArgument("bridge_config", default_value="",
+                              description="bridge gains/limits YAML ('' = the built-in defaults)"),
+        DeclareLaunchArgument("record", default_value="", description="record the demo topics into this bag"),
+        SetParameter(name="use_sim_time", value=arg("use_sim_time")),
+        Node(
+            package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
+            parameters=[{
+                "spec": string("spec"),
+                "seed": arg("seed"),
+                "clock": sim_clock,
+                "real_time_factor": arg("real_time_factor"),
+                "operator": string("operator"),
+            }],
+        ),
+        Node(
+            package="tp_wam_bridge", executable="bridge", name="bridge", output="screen",
+            parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config")}],
+        ),
+        LifecycleNode(
+            package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
+            condition=ckpt_given,
+            parameters=[{"ckpt": string("ckpt"), "device": string("device"), "nfe": arg("nfe"),
+                         "spec": string("spec")}],
+        ),
+        OpaqueFunction(function=_record),
+    ])

@@ -1,0 +1,70 @@
+"""What the launch files run: the replay's topic moves, bag play/record commands; launch files are well-formed."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from tp_wam_bridge.serve.launch_plan import (
+    bag_play_command,
+    bag_record_command,
+    recorded,
+    replay_record_topics,
+    replay_remaps,
+    spec_topics,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+LAUNCH_FILES = sorted((ROOT / "ros2_ws" / "src").glob("*/launch/*.launch.py"))
+
+
+def test_replay_moves_what_the_live_graph_publishes(sim_spec):
+    remaps = replay_remaps(sim_spec)
+    assert remaps["/leader/joint_states"] == "/recorded/leader/joint_states"
+    assert remaps["/follower/joint_states"] == "/recorded/follower/joint_states"
+    assert remaps["/bhand/joint_states"] == "/recorded/bhand/joint_states"
+    assert remaps["/tp/arbitration"] == "/recorded/tp/arbitration"
+    assert remaps["/bhand/command_applied"] == "/bhand/command"  # replayed as the operator's command
+    # cameras are replayed unchanged: they feed the policy
+    assert not any(t.startswith("/cameras") for t in remaps)
+    assert recorded("tp/x") == "/recorded/tp/x"
+
+
+def test_bag_play_command(sim_spec):
+    cmd = bag_play_command("demos/d0", sim_spec, rate=0.5)
+    assert cmd[:4] == ["ros2", "bag", "play", "demos/d0"]
+    assert cmd[cmd.index("--rate") + 1] == "0.5" and cmd[cmd.index("--clock") + 1] == "500"
+    remap = cmd[cmd.index("--remap") + 1 :]
+    assert "/leader/joint_states:=/recorded/leader/joint_states" in remap and len(remap) == 7
+    with pytest.raises(ValueError, match="rate must be > 0"):
+        bag_play_command("x", sim_spec, rate=0.0)
+
+
+def test_record_commands(sim_spec):
+    topics = spec_topics(sim_spec)
+    assert topics[:2] == ["/leader/joint_states", "/follower/joint_states"]
+    assert "/cameras/front/image_raw" in topics and "/tp/arbitration" in topics
+    rec = bag_record_command("out/r0", replay_record_topics(sim_spec), use_sim_time=True)
+    assert rec[:7] == ["ros2", "bag", "record", "-o", "out/r0", "-s", "mcap"] and "--use-sim-time" in rec
+    assert "/recorded/follower/joint_states" in rec and "/follower/joint_states" in rec
+
+
+@pytest.mark.parametrize("path", LAUNCH_FILES, ids=lambda p: f"{p.parent.parent.name}/{p.name}")
+def test_launch_files_define_generate_launch_description(path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert "generate_launch_description" in names
+    # every node they start is an entry point of the package that owns it
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and getattr(call.func, "id", "") in ("Node", "LifecycleNode"):
+            kw = {k.arg: k.value for k in call.keywords}
+            pkg, exe = kw["package"].value, kw["executable"].value
+            setup = (ROOT / "ros2_ws" / "src" / pkg / "setup.py").read_text()
+            assert f'"{exe} = {pkg}.nodes.' in setup, f"{path.name}: {pkg} has no entry point {exe}"
+
+
+def test_there_are_launch_files_for_real_sim_and_replay():
+    names = {p.name for p in LAUNCH_FILES}
+    assert {"real_cell.launch.py", "sim_cell.launch.py", "replay.launch.py", "policy.launch.py"} <= names
