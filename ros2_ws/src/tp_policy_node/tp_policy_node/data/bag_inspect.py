@@ -146,6 +146,14 @@ def expected_topics(spec: CellSpec) -> dict[str, ExpectedTopic]:
     return out
 
 
+def recording_topics(spec: CellSpec) -> list[str]:
+    """Exactly the topics a demo recording of this cell needs (tools/record_demo.sh records these)."""
+    topics = list(expected_topics(spec))
+    if spec.topics.action_chunk not in topics:
+        topics.append(spec.topics.action_chunk)  # policy rollouts are recorded with the same command
+    return topics
+
+
 @dataclass
 class Inspection:
     bag: str

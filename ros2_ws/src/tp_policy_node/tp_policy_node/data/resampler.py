@@ -123,8 +123,9 @@ class GridRow:
     stamp_s: float
     state: np.ndarray  # (D,) the state/action vector s_t
     low_dim: np.ndarray  # (L,) low-dim conditioning
-    images: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (h, w, 3) uint8, when asked for
+    images: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # camera -> (h, w, 3) uint8
     break_before: bool = False  # a joint stream gap longer than the tolerance lies since the previous tick
+    break_reason: str = ""  # which stream, how long
 
 
 @dataclass(frozen=True)
@@ -569,13 +570,15 @@ class Resampler:
         low = [values[r.input][r.columns] for r in self._low_reads]
         low_dim = np.concatenate(low) if low else np.zeros(0)
         t_prev = self.tick_time(tick - 1)
-        brk = any(
-            inp.max_gap(t_prev, t) > inp.tolerance_s
-            for inp in self._inputs.values()
-            if isinstance(inp, _SeriesInput) and inp.breaks
-        )
+        brk = ""
+        for inp in self._inputs.values():
+            if isinstance(inp, _SeriesInput) and inp.breaks:
+                gap = inp.max_gap(t_prev, t)
+                if gap > inp.tolerance_s:
+                    brk = f"{inp.name} ({inp.topic}): no sample for {gap:.3f} s (tolerance {inp.tolerance_s:.3f} s)"
+                    break
         imgs = {name: frames[name].policy_rgb(self._cameras[name].camera) for name in frames} if images else {}
-        return GridRow(tick, t, state, low_dim, imgs, brk)
+        return GridRow(tick, t, state, low_dim, imgs, bool(brk), brk)
 
     def observation(self, t_s: float) -> Observation | NotReady:
         """The policy input at the newest tick at or before `t_s`, or why it cannot be built.
