@@ -10,7 +10,8 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={package_name: ["specs/*.yaml"]},
+    # YAML defaults that live beside their modules (cell specs, bridge defaults, simulator configs)
+    package_data={package_name: ["specs/*.yaml", "control/*.yaml", "sim/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
