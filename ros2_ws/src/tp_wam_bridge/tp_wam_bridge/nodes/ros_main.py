@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
 from tp_wam_bridge.config_io import ConfigError
@@ -24,7 +25,7 @@ def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name:
     try:
         try:
             node = make_node()
-        except (ConfigError, ValueError, FileNotFoundError) as exc:
+        except (ConfigError, ParameterException, ValueError, FileNotFoundError) as exc:
             print(f"[{name}] configuration error: {exc}", file=sys.stderr)
             return EXIT_CONFIG
         executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
