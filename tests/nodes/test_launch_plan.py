@@ -13,7 +13,6 @@ from tp_wam_bridge.serve.launch_plan import (
     recorded,
     replay_record_topics,
     replay_remaps,
-    spec_topics,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,12 +42,11 @@ def test_bag_play_command(sim_spec):
 
 
 def test_record_commands(sim_spec):
-    topics = spec_topics(sim_spec)
-    assert topics[:2] == ["/leader/joint_states", "/follower/joint_states"]
-    assert "/cameras/front/image_raw" in topics and "/tp/arbitration" in topics
     rec = bag_record_command("out/r0", replay_record_topics(sim_spec), use_sim_time=True)
     assert rec[:7] == ["ros2", "bag", "record", "-o", "out/r0", "-s", "mcap"] and "--use-sim-time" in rec
-    assert "/recorded/follower/joint_states" in rec and "/follower/joint_states" in rec
+    topics = rec[rec.index("--topics") + 1 :]
+    assert "/recorded/follower/joint_states" in topics and "/follower/joint_states" in topics
+    assert "--use-sim-time" not in bag_record_command("x", ["/a"], use_sim_time=False)
 
 
 @pytest.mark.parametrize("path", LAUNCH_FILES, ids=lambda p: f"{p.parent.parent.name}/{p.name}")

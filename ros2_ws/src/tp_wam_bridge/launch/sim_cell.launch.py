@@ -21,12 +21,13 @@ def _record(context):
     out = LaunchConfiguration("record").perform(context)
     if not out:
         return []
+    from tp_policy_node.data.bag_inspect import recording_topics  # the converter's list of demo topics
     from tp_wam_bridge.cell_spec import load_cell_spec
-    from tp_wam_bridge.serve.launch_plan import bag_record_command, spec_topics
+    from tp_wam_bridge.serve.launch_plan import bag_record_command
 
     spec = load_cell_spec(LaunchConfiguration("spec").perform(context))
     sim_time = LaunchConfiguration("use_sim_time").perform(context).lower() == "true"
-    cmd = bag_record_command(out, spec_topics(spec), use_sim_time=sim_time)
+    cmd = bag_record_command(out, recording_topics(spec), use_sim_time=sim_time)
     return [LogInfo(msg=f"recording: {' '.join(cmd)}"), ExecuteProcess(cmd=cmd, output="screen")]
 
 

@@ -50,15 +50,6 @@ def bag_play_command(bag: str, spec: CellSpec, rate: float = 1.0, clock_hz: floa
     return cmd
 
 
-def spec_topics(spec: CellSpec, cameras: bool = True) -> list[str]:
-    """Every topic of a demo recording of this cell, in the architecture's order."""
-    topics = [spec.leader.topic, spec.follower.topic, spec.hand.state.topic, spec.hand.command_topic,
-              spec.hand.applied_topic, spec.topics.action_chunk, spec.topics.arbitration]
-    if cameras:
-        topics += [c.topic for c in spec.cameras]
-    return topics
-
-
 def replay_record_topics(spec: CellSpec) -> list[str]:
     """What a recording of a replay needs for the comparison: both follower streams, modes, chunks."""
     return [spec.follower.topic, recorded(spec.follower.topic), spec.leader.topic, recorded(spec.leader.topic),
@@ -66,9 +57,11 @@ def replay_record_topics(spec: CellSpec) -> list[str]:
             spec.topics.action_chunk]
 
 
-def bag_record_command(out: str, topics: list[str], use_sim_time: bool, storage: str = "mcap") -> list[str]:
-    """`ros2 bag record` of `topics` into `out` (MCAP; sim time when the graph runs on /clock)."""
-    cmd = ["ros2", "bag", "record", "-o", str(out), "-s", storage]
+def bag_record_command(out: str, topics: list[str], use_sim_time: bool) -> list[str]:
+    """`ros2 bag record` of `topics` into `out`, the way tools/record_demo.sh records demos (MCAP, zstd
+    chunks); with sim time when the graph runs on /clock. Demo topics: `tp_policy_node.data.bag_inspect.
+    recording_topics(spec)`, the converter's own list."""
+    cmd = ["ros2", "bag", "record", "-o", str(out), "-s", "mcap", "--storage-preset-profile", "zstd_fast"]
     if use_sim_time:
         cmd.append("--use-sim-time")
-    return cmd + list(topics)
+    return cmd + ["--topics", *topics]
