@@ -170,6 +170,13 @@ class BagSource:
         if not wanted:
             return
         if self._reader is not None:
+            files = self._storage_files()
+            if self.storage == "mcap" and not self._reader.compression_mode and all(
+                f.suffix == ".mcap" for f in files
+            ):
+                for path in files:
+                    yield from _fast_mcap_messages(path, wanted)
+                return
             conns = [c for c in self._reader.connections if c.topic in wanted]
             for conn, t_ns, data in self._reader.messages(connections=conns):
                 yield RawMessage(conn.topic, conn.msgtype, t_ns, data)
@@ -231,6 +238,110 @@ class BagSource:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _fast_mcap_messages(path: Path, wanted: set[str]) -> Iterator[RawMessage]:
+    """Messages of an MCAP file whose index rosbags has validated, chunk by chunk, without per-record objects.
+
+    rosbags (and the `mcap` package) turn every record into Python objects, the skipped topics and the
+    per-message index records too, which dominates conversion time at 500 Hz. Here the records are framed
+    with struct on a memoryview (MCAP format spec: opcode u8, length u64, body) and message payloads are
+    zero-copy slices of the decompressed chunk. Chunks come in file order, which the recorder writes in
+    receive order; messages inside a chunk are sorted by log time.
+    """
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    keep: set[int] = set()
+
+    def schema(buf, pos):
+        (sid,) = _U16.unpack_from(buf, pos)
+        (n,) = _U32.unpack_from(buf, pos + 2)
+        schemas[sid] = bytes(buf[pos + 6 : pos + 6 + n]).decode()
+
+    def channel(buf, pos):
+        cid, sid = struct.unpack_from("<HH", buf, pos)
+        (n,) = _U32.unpack_from(buf, pos + 4)
+        topic = bytes(buf[pos + 8 : pos + 8 + n]).decode()
+        channels[cid] = (topic, schemas.get(sid, ""))
+        if topic in wanted:
+            keep.add(cid)
+
+    def records(buf, pos, end):
+        """(op, body offset, body length) of the records in buf[pos:end]."""
+        while pos + 9 <= end:
+            op = buf[pos]
+            (length,) = _U64.unpack_from(buf, pos + 1)
+            yield op, pos + 9, length
+            pos += 9 + length
+
+    with open(path, "rb") as f:
+        head = f.read(8)
+        if head != b"\x89MCAP0\r\n":
+            raise BagError(f"{path}: not an MCAP file")
+        while True:
+            top = f.read(9)
+            if len(top) < 9:
+                return
+            op = top[0]
+            (length,) = _U64.unpack_from(top, 1)
+            if op == 0x06:  # chunk
+                body = memoryview(f.read(length))
+                (csize,) = _U32.unpack_from(body, 28)
+                compression = bytes(body[32 : 32 + csize]).decode()
+                (usize,) = _U64.unpack_from(body, 16)
+                (rlen,) = _U64.unpack_from(body, 32 + csize)
+                data = body[40 + csize : 40 + csize + rlen]
+                buf = memoryview(_decompress(compression, data, usize))
+                out = []
+                for rop, b, n in records(buf, 0, len(buf)):
+                    if rop == 0x05:
+                        cid, _, log_ns, _ = _MSG_HEAD.unpack_from(buf, b)
+                        if cid in keep:
+                            out.append((log_ns, cid, buf[b + 22 : b + n]))
+                    elif rop == 0x03:
+                        schema(buf, b)
+                    elif rop == 0x04:
+                        channel(buf, b)
+                if any(out[i][0] > out[i + 1][0] for i in range(len(out) - 1)):
+                    out.sort(key=lambda m: m[0])
+                for log_ns, cid, payload in out:
+                    topic, msgtype = channels[cid]
+                    yield RawMessage(topic, msgtype, log_ns, payload)
+            elif op in (0x03, 0x04, 0x05):
+                body = memoryview(f.read(length))
+                if op == 0x03:
+                    schema(body, 0)
+                elif op == 0x04:
+                    channel(body, 0)
+                else:
+                    cid, _, log_ns, _ = _MSG_HEAD.unpack_from(body, 0)
+                    if cid in keep:
+                        topic, msgtype = channels[cid]
+                        yield RawMessage(topic, msgtype, log_ns, body[22:])
+            elif op in (0x02, 0x0F):  # footer, data end: the summary section follows
+                return
+            else:
+                f.seek(length, 1)
+
+
+def _decompress(compression: str, data, size: int) -> bytes:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(data)
+    raise BagError(f"unsupported MCAP chunk compression {compression!r}")
 
 
 def _size(path: Path) -> int:

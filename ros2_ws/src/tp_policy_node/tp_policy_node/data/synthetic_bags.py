@@ -56,12 +56,12 @@ def follower_q(t: np.ndarray, n: int = 7) -> np.ndarray:
 
 
 def _pattern(camera: CameraSpec, size: tuple[int, int], seed: int) -> np.ndarray:
+    """A clean synthetic scene twice the frame width (frames are windows sliding over it), like a sim render."""
     w, h = size
-    rng = np.random.default_rng(seed + zlib.crc32(camera.name.encode()))
+    phase = (seed + zlib.crc32(camera.name.encode())) % 97
     yy, xx = np.mgrid[0:h, 0 : 2 * w]
-    base = np.stack([(xx * 3) % 256, (yy * 2 + xx) % 256, (xx // 4 + yy // 4) % 256], axis=-1)
-    noise = rng.integers(0, 32, size=base.shape)
-    return ((base + noise) % 256).astype(np.uint8)
+    base = np.stack([(xx * 3 + phase) % 256, (yy * 2 + xx // 2) % 256, ((xx // 16 + yy // 16) % 2) * 200 + 30], -1)
+    return base.astype(np.uint8)
 
 
 class _Stream:
