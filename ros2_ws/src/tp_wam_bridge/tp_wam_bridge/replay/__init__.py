@@ -1,0 +1,1 @@
+"""Replaying recorded demos against the simulated WAM, and comparing what the arms did (ROS-free)."""
