@@ -1,0 +1,52 @@
+"""Fixtures of the conversion tests: real bags of the simulated cell written by BagWriter (or the mcap package)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tp_policy_node.data.synthetic_bags import SyntheticBagOptions, write_synthetic_bag
+
+
+@pytest.fixture()
+def make_bag(tmp_path, sim_spec):
+    """make_bag(name, edit=None, spec=None, **SyntheticBagOptions fields) -> path of a new bag under tmp_path."""
+
+    def make(name: str, edit=None, spec=None, **options) -> Path:
+        opts = SyntheticBagOptions(**{"duration_s": 3.0, **options})
+        return write_synthetic_bag(tmp_path / "bags" / name, spec or sim_spec, opts, edit)
+
+    return make
+
+
+def rechunk_zstd(bag: Path) -> None:
+    """Rewrite a bag's MCAP file with zstd-compressed chunks by the official `mcap` writer, as
+    `ros2 bag record -s mcap --storage-preset-profile zstd_fast` stores them (metadata.yaml stays valid)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    (src,) = bag.glob("*.mcap")
+    tmp = src.with_suffix(".zstd.tmp")
+    with open(src, "rb") as fin, open(tmp, "wb") as fout:
+        reader = make_reader(fin)
+        summary = reader.get_summary()
+        writer = Writer(fout, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        writer.start(profile="ros2", library="mcap-python (tests: zstd_fast-like)")
+        schema_ids = {}
+        for sid, schema in summary.schemas.items():
+            schema_ids[sid] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        channel_ids = {}
+        for cid, ch in summary.channels.items():
+            channel_ids[cid] = writer.register_channel(ch.topic, ch.message_encoding, schema_ids[ch.schema_id],
+                                                       ch.metadata)
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time)
+        writer.finish()
+    shutil.move(tmp, src)
+
+
+@pytest.fixture()
+def zstd_rechunk():
+    return rechunk_zstd
