@@ -44,3 +44,57 @@ def _cell_state(t_s, q_follower, q_leader=None, dq_follower=None, dq_leader=None
         leader=ArmState(t_s if leader_stamp_s is None else leader_stamp_s, ql, dql),
         hand=HandState(t_s, np.zeros(4), np.zeros(4)),
     )
+
+
+class KinematicCell:
+    """A plant that reaches every commanded follower setpoint exactly (perfect position tracking).
+
+    Lets the tests check the bridge's setpoint logic without dynamics in the way; the leader is scripted
+    (`leader_q`) and can be frozen to cut the link. Real dynamics are tested with the simulated cell.
+    """
+
+    def __init__(self, q0, period_s: float = 0.002):
+        self.t = 0.0
+        self.period_s = period_s
+        self.qf = np.asarray(q0, dtype=np.float64).copy()
+        self.dqf = np.zeros(7)
+        self.ql = self.qf.copy()
+        self.dql = np.zeros(7)
+        self.leader_stamp = 0.0
+        self.leader_frozen = False
+        self.commands = []
+        self.states = []
+
+    def state(self) -> CellState:
+        if not self.leader_frozen:
+            self.leader_stamp = self.t
+        return CellState(
+            t_s=self.t,
+            follower=ArmState(self.t, self.qf.copy(), self.dqf.copy()),
+            leader=ArmState(self.leader_stamp, self.ql.copy(), self.dql.copy()),
+            hand=HandState(self.t, np.zeros(4), np.zeros(4)),
+        )
+
+    def step(self, core, leader_q=None):
+        if leader_q is not None and not self.leader_frozen:
+            q = np.asarray(leader_q, dtype=np.float64)
+            self.dql = (q - self.ql) / self.period_s
+            self.ql = q.copy()
+        st = self.state()
+        cmd = core.control(st)
+        self.states.append(st)
+        self.commands.append(cmd)
+        if cmd.follower.q_ref_rad is not None:
+            self.dqf = np.asarray(cmd.follower.dq_ref_rad_s, dtype=np.float64).copy()
+            self.qf = np.asarray(cmd.follower.q_ref_rad, dtype=np.float64).copy()
+        self.t = round(self.t + self.period_s, 9)
+        return st, cmd
+
+    def run(self, core, duration_s: float, leader_q=None):
+        for _ in range(int(round(duration_s / self.period_s))):
+            self.step(core, leader_q(self.t) if callable(leader_q) else leader_q)
+
+
+@pytest.fixture()
+def kinematic_cell():
+    return KinematicCell

@@ -262,6 +262,8 @@ class BridgeCore:
             try:
                 with self._lock:
                     self.executor.offer(prepared, t)
+                # A policy waiting in HOLD for its chunk starts now, not at the next 10 Hz tick.
+                urgent = urgent or (self.arbitrator.requested == Mode.POLICY and self.arbitrator.mode != Mode.POLICY)
             except ChunkRejected as exc:
                 self._log_reject(exc)
         executor_s = time.perf_counter() - te

@@ -206,9 +206,11 @@ class ChunkExecutor:
 
     # ------------------------------------------------------------------------------------------ execution
     def activate(self, t_s: float, q_rad, dq_rad_s) -> JointReference:
-        """Seed at the measured state; this cycle's setpoint IS the measured state."""
-        dq = clip(np.asarray(dq_rad_s, dtype=np.float64), -self.stream.max_velocity, self.stream.max_velocity)
-        sp = self.stream.reset(np.asarray(q_rad, dtype=np.float64), dq)
+        """Seed at the measured state; this cycle's setpoint IS the measured state (position and velocity).
+
+        A measured velocity beyond the limit is kept: ruckig brakes it down within the acceleration limits.
+        """
+        sp = self.stream.reset(np.asarray(q_rad, dtype=np.float64), np.asarray(dq_rad_s, dtype=np.float64))
         self.active = True
         self._target_row = -1
         self._last_t = t_s
@@ -252,7 +254,8 @@ class ChunkExecutor:
             return
         row = ffi + int(ahead[0])
         if row != self._target_row:
-            self.stream.retarget(p.arm_rows[row], p.arm_tangents[row], times[row] - t_s)
+            # The stream stands at the previous cycle (t_s - period): arrive at the row's time exactly.
+            self.stream.retarget(p.arm_rows[row], p.arm_tangents[row], times[row] - (t_s - self.period_s))
             self._target_row = row
 
     def hand_command(self, t_s: float) -> np.ndarray | None:

@@ -69,10 +69,15 @@ def blend_references(weight_b: np.ndarray | float, a: JointReference, b: JointRe
     For every measured state, torque(blend) = (1 - w) torque(a) + w torque(b) exactly.
     """
     w = np.broadcast_to(np.asarray(weight_b, dtype=np.float64), a.q_rad.shape)
+    # Exact at the ends: no rounding creeps into a reference that is not blended at all.
+    if not np.any(w):
+        return a
+    if np.all(w == 1.0):
+        return b
     kp = (1.0 - w) * a.kp + w * b.kp
     kd = (1.0 - w) * a.kd + w * b.kd
-    q = _weighted(w, a.kp, a.q_rad, b.kp, b.q_rad, kp)
-    dq = _weighted(w, a.kd, a.dq_rad_s, b.kd, b.dq_rad_s, kd)
+    q = np.where(w == 0.0, a.q_rad, _weighted(w, a.kp, a.q_rad, b.kp, b.q_rad, kp))
+    dq = np.where(w == 0.0, a.dq_rad_s, _weighted(w, a.kd, a.dq_rad_s, b.kd, b.dq_rad_s, kd))
     tau = (1.0 - w) * a.tau_ff_nm + w * b.tau_ff_nm
     return JointReference(q, dq, kp, kd, tau)
 

@@ -1,0 +1,202 @@
+"""Arbitration and safety: stale chunk -> HOLD, operator takeover -> TELEOP, e-stop latch, link loss."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from tp_wam_bridge.cell_io import OperatorAction
+from tp_wam_bridge.control.arbitration import ArbitrationInputs, decide_mode
+from tp_wam_bridge.control.authority import authority, push_at_authority
+from tp_wam_bridge.control.config import BridgeConfig
+from tp_wam_bridge.model.wam import FOLLOWER_JOINTS
+from tp_wam_bridge.modes import Mode
+from tp_wam_bridge.msgs.convert import ChunkData, SetModeRequest
+from tp_wam_bridge.sim.cell import SimCell
+from tp_wam_bridge.sim.config import SimCellConfig
+from tp_wam_bridge.sim.lockstep import LockstepRunner, RunnerConfig, RunObserver
+
+READY_Q = np.array([0.0, 0.75, 0.0, 1.95, 0.0, 0.44, 0.0])
+CFG = BridgeConfig()
+
+
+def hold_chunk(t_s, q, sequence=0):
+    """A chunk that keeps the arm where it is (rows all at q)."""
+    rows = np.tile(np.asarray(q, dtype=float), (16, 1))
+    return ChunkData(t_s, FOLLOWER_JOINTS, rows, 0.1, 2, 8, sequence, 0.02)
+
+
+def test_stale_chunk_holds_without_a_jump(make_core, kinematic_cell):
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    cell.run(core, 0.1, READY_Q)
+    core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+    last_chunk_t = None
+    for k in range(10):  # 1 s of chunks at 10 Hz, a slow drift on J1
+        last_chunk_t = cell.t
+        q = READY_Q + np.array([0.05, 0, 0, 0, 0, 0, 0]) * k * 0.1
+        chunk = ChunkData(cell.t, FOLLOWER_JOINTS, q + np.outer(np.arange(16) - 1, [0.005, 0, 0, 0, 0, 0, 0]),
+                          0.1, 2, 8, k, 0.02)
+        core.on_chunk(chunk)
+        cell.run(core, 0.1, lambda t: cell.qf)
+    assert core.mode == Mode.POLICY
+    # The policy stops: the chunk goes stale 0.5 s after its observation, the next 10 Hz step holds.
+    modes, refs, times = [], [], []
+    for _ in range(400):
+        st, cmd = cell.step(core, cell.qf)
+        modes.append(core.mode)
+        refs.append(cmd.follower.q_ref_rad.copy())
+        times.append(st.t_s)
+    modes, refs, times = np.array(modes), np.array(refs), np.array(times)
+    hold_at = times[np.argmax(modes == Mode.HOLD)]
+    timeout = CFG.executor.chunk_timeout_s
+    assert last_chunk_t + timeout < hold_at <= last_chunk_t + timeout + 0.1 + 1e-9
+    arb = core.arbitration_state()
+    assert arb.mode == Mode.HOLD and arb.requested_mode == Mode.POLICY
+    assert re.fullmatch(r"chunk stale: age 0\.[56]\d s > 0\.50 s", arb.reason), arb.reason
+    # No setpoint jump, and the arm comes to rest.
+    assert np.max(np.abs(np.diff(refs, axis=0))) < 0.005
+    assert np.max(np.abs(refs[-1] - refs[-20])) < 1e-9
+    # A fresh chunk resumes the policy.
+    core.on_chunk(hold_chunk(cell.t, cell.qf, sequence=99))
+    cell.step(core, cell.qf)
+    assert core.mode == Mode.POLICY
+
+
+class PushOperator:
+    """A person who starts pushing the leader's J1 at t_start, harder and harder (N m per s)."""
+
+    def __init__(self, t_start_s, rate_nm_s):
+        self.t_start_s, self.rate = t_start_s, rate_nm_s
+
+    def act(self, state):
+        push = np.zeros(7)
+        push[0] = max(0.0, state.t_s - self.t_start_s) * self.rate
+        return OperatorAction(leader_external_tau_nm=push)
+
+
+class Arbitrations(RunObserver):
+    def __init__(self):
+        self.items = []
+
+    def on_arbitration(self, arbitration):
+        self.items.append(arbitration)
+
+
+def test_operator_takeover_hands_the_arm_to_teleop(make_core, sim_spec):
+    cell = SimCell(SimCellConfig(), sim_spec, seed=0)
+    core = make_core()
+    obs = Arbitrations()
+    runner = LockstepRunner(cell, core, PushOperator(1.0, 4.0), [obs],
+                            RunnerConfig(max_duration_s=3.0, render_images=False))
+    seq = iter(range(1000))
+
+    def policy(run, t):  # a policy that wants the arm to stay put, with 20 ms of inference latency
+        chunk = hold_chunk(t, READY_Q, next(seq))
+        run.schedule(t + 0.02, lambda: core.on_chunk(chunk))
+
+    runner.add_periodic(0.1, policy)
+    runner.schedule(0.3, lambda: core.request_mode(SetModeRequest(Mode.POLICY, reason="test")))
+    result = runner.run()
+    assert result.fault is None
+    policy_states = [a for a in obs.items if a.mode == Mode.POLICY]
+    assert policy_states, "the bridge never ran the policy"
+    assert min(a.policy_authority for a in policy_states) < 0.9  # the push lowered the authority first
+    taken = next(a for a in obs.items if a.mode == Mode.TELEOP and a.stamp_s > 1.0)
+    assert taken.reason.startswith("operator takeover: J1 authority")
+    assert taken.requested_mode == Mode.TELEOP
+    # Taken over at the lab law's threshold: |push| at authority 0.25 on J1 (tau_max 7 N m), give or take the
+    # leader's dynamics and one 10 Hz step.
+    threshold = push_at_authority(CFG.arbitration.takeover_authority, np.array([7.0]))[0]
+    push_at_switch = (taken.stamp_s - 1.0) * 4.0
+    assert threshold - 0.5 < push_at_switch < threshold + 2.5
+    assert core.mode == Mode.TELEOP  # and it stays with the operator
+
+
+def test_authority_law():
+    tau_max = np.array([7.0, 5.0, 3.0, 2.0])
+    raw = authority(np.zeros(4), tau_max, normalized=False)
+    np.testing.assert_allclose(raw, 1.0 / (1.0 + np.exp(-3.0)))
+    np.testing.assert_allclose(authority(tau_max / 2, tau_max, normalized=False), 0.5)
+    np.testing.assert_allclose(authority(np.zeros(4), tau_max), 1.0)
+    a = authority(np.linspace(0, 10, 50)[:, None] * np.ones(4), tau_max)
+    assert np.all(np.diff(a, axis=0) <= 0)
+    np.testing.assert_allclose(authority(push_at_authority(0.25, tau_max), tau_max), 0.25)
+
+
+def test_estop_latches_until_reset(make_core, kinematic_cell):
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    cell.run(core, 0.1, READY_Q)
+    assert core.mode == Mode.TELEOP
+    core.estop("test button")
+    st, cmd = cell.step(core, READY_Q)
+    assert core.mode == Mode.ESTOP
+    assert cmd.leader.q_ref_rad is None and not np.any(cmd.leader.tau_nm)  # leader: gravity compensation only
+    assert cmd.hand.spread_velocity_rad_s == 0 and cmd.hand.grasp_velocity_rad_s == 0
+    for mode in (Mode.TELEOP, Mode.POLICY, Mode.HOLD):
+        resp = core.request_mode(SetModeRequest(mode, reason="try"))
+        assert not resp.accepted and resp.mode == Mode.ESTOP and "reset_estop" in resp.message
+    cell.run(core, 1.0, READY_Q)
+    assert core.mode == Mode.ESTOP and core.arbitration_state().reason.startswith("e-stop latched")
+    resp = core.request_mode(SetModeRequest(Mode.TELEOP, reset_estop=True, reason="operator"))
+    assert resp.accepted
+    cell.step(core, READY_Q)
+    assert core.mode == Mode.TELEOP
+    assert "e-stop reset (operator)" in core.arbitration_state().reason
+    assert [c.mode for c in core.mode_history()] == [Mode.TELEOP, Mode.ESTOP, Mode.TELEOP]
+
+
+def test_estop_request_through_set_mode(make_core, kinematic_cell):
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    cell.run(core, 0.05, READY_Q)
+    assert core.request_mode(SetModeRequest(Mode.ESTOP, reason="tool")).accepted
+    cell.step(core, READY_Q)
+    assert core.mode == Mode.ESTOP
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_link_loss_holds_within_one_cycle_of_the_timeout(make_core, kinematic_cell, moving):
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    v = np.array([0.3, 0.2, 0, 0.1, 0.2, 0, 0.2]) if moving else np.zeros(7)
+    cell.run(core, 0.5, lambda t: READY_Q + v * t)
+    assert core.mode == Mode.TELEOP and core.status().coupling_phase == "coupled"
+    t_last = cell.t - cell.period_s  # the last fresh leader sample
+    cell.leader_frozen = True  # from now on the leader's state never changes: no fresh samples
+    timeout = CFG.teleop.link_timeout_s
+    held_at = None
+    refs = []
+    for _ in range(150):  # 0.3 s: long enough to brake from 0.3 rad/s
+        st, cmd = cell.step(core, None)
+        refs.append(cmd.follower.q_ref_rad.copy())
+        if core.mode == Mode.HOLD and held_at is None:
+            held_at = st.t_s
+            assert cmd.leader.q_ref_rad is None and not np.any(cmd.leader.tau_nm)  # zero coupling torque
+            assert not core.arbitration_state().leader_linked
+            assert core.arbitration_state().reason == "TELEOP requested but the leader link is down"
+    assert held_at is not None
+    assert t_last + timeout - 1e-9 <= held_at <= t_last + timeout + cell.period_s + 1e-9
+    refs = np.array(refs)
+    assert np.max(np.abs(np.diff(refs, axis=0))) < 0.01  # no jump into HOLD
+    np.testing.assert_allclose(refs[-1], refs[-2], atol=1e-9)  # held still
+    # The leader comes back: after relink_after_s of fresh state the coupling re-engages (re-synced).
+    cell.leader_frozen = False
+    cell.run(core, 0.6, lambda t: cell.ql)
+    assert core.mode == Mode.TELEOP and core.status().link_losses == 1
+
+
+def test_decide_mode_priorities():
+    base = dict(t_s=1.0, leader_linked=True, follower_ok=True, follower_reason="", chunk_age_s=0.1,
+                chunk_timeout_s=0.5, taken_over=False)
+    assert decide_mode(Mode.POLICY, True, ArbitrationInputs(**base))[0] == Mode.ESTOP
+    assert decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**base, "follower_ok": False}))[0] == Mode.HOLD
+    assert decide_mode(Mode.POLICY, False, ArbitrationInputs(**base))[0] == Mode.POLICY
+    assert decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**base, "chunk_age_s": -1.0}))[0] == Mode.HOLD
+    mode, _, req = decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**base, "taken_over": True}))
+    assert (mode, req) == (Mode.TELEOP, Mode.TELEOP)
+    assert decide_mode(Mode.TELEOP, False, ArbitrationInputs(**{**base, "leader_linked": False}))[0] == Mode.HOLD
+    assert decide_mode(Mode.HOLD, False, ArbitrationInputs(**base))[0] == Mode.HOLD
