@@ -27,11 +27,12 @@ from tp_policy_node.serve.params import (
     check_sampler,
     check_topics,
     execute_steps_for,
+    noise_scale_for,
     resolve_device,
     topic_defaults,
 )
 from tp_policy_node.serve.throttle import WarningThrottle
-from tp_policy_node.serve.ticker import PolicyTicker, TickSettings, warmup_observation
+from tp_policy_node.serve.ticker import PolicyTicker, TickSettings, default_sampler, warmup_observation
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.msgs.convert import chunk_to_msg
@@ -59,6 +60,7 @@ class PolicyNode(LifecycleNode):
         self._chunk_pub = None
         self._timer = None
         self.policy = None
+        self.spec = None
         self.inputs: PolicyInputs | None = None
         self.ticker: PolicyTicker | None = None
         on_set_validator(self, self._on_parameter_change, self.get_logger())
@@ -76,9 +78,9 @@ class PolicyNode(LifecycleNode):
             return
         new = apply_updates(self.params, updates, running=True)
         if new.execute_steps != self.params.execute_steps:
-            execute_steps_for(new, self.policy.spec)
+            execute_steps_for(new, self.spec, self.policy.execute_steps)
         if new.sampler != self.params.sampler:
-            check_sampler(new, self.policy.method_name)
+            check_sampler(new, self.policy.method)
         self.params = new
         self.get_logger().info(f"parameters now: nfe={new.nfe} sampler={new.sampler or 'default'} "
                                f"noise_scale={new.noise_scale} execute_steps={new.execute_steps or 'checkpoint'}")
@@ -88,8 +90,8 @@ class PolicyNode(LifecycleNode):
         return TickSettings(
             nfe=p.nfe,
             sampler=p.sampler or None,
-            noise_scale=p.noise_scale,
-            execute_steps=execute_steps_for(p, self.policy.spec),
+            noise_scale=noise_scale_for(p, default_sampler(self.policy)),
+            execute_steps=execute_steps_for(p, self.spec, self.policy.execute_steps),
             max_input_delay_s=p.max_input_delay_s,
         )
 
@@ -105,21 +107,21 @@ class PolicyNode(LifecycleNode):
 
     def _configure(self) -> None:
         from tp_policy_node.data.resampler import Resampler
-        from tp_policy_node.policy import Policy  # torch loads here, not at import
+        from tp_policy_node.policy.policy import Policy  # torch loads here, not at import
 
         params = params_from_values(PolicyNodeParams, current_values(self, PolicyNodeParams))
         params.require_ckpt()
         device = resolve_device(params.device)
-        self.policy = Policy.from_checkpoint(params.ckpt, device=device)
-        spec = self.policy.spec
-        if params.spec:
-            problems = spec.mismatch(load_cell_spec(params.spec))
-            if problems:
-                raise ConfigError(
-                    "spec", f"the checkpoint does not fit cell spec {params.spec!r}: {'; '.join(problems)}"
-                )
-        check_sampler(params, self.policy.method_name)
-        execute_steps_for(params, spec)
+        cell = load_cell_spec(params.spec) if params.spec else None
+        # With a cell spec given, a checkpoint that does not fit it is refused, naming the difference.
+        self.policy = Policy.from_checkpoint(params.ckpt, device=device, expected_spec=cell)
+        spec = self.policy.spec or cell
+        if spec is None:
+            raise ConfigError("spec", "the checkpoint carries no cell spec (trained on a Robomimic file): "
+                              "give this cell's spec, e.g. -p spec:=cell_real")
+        self.spec = spec
+        check_sampler(params, self.policy.method)
+        execute_steps_for(params, spec, self.policy.execute_steps)
 
         defaults = topic_defaults(spec)
         topics = {}
@@ -137,11 +139,11 @@ class PolicyNode(LifecycleNode):
         self.params = params
         self.throttle = WarningThrottle(params.warn_period_s)
         if params.warmup:
-            obs = warmup_observation(spec)
-            out = self.policy.act(obs, nfe=params.nfe, sampler=params.sampler or None, noise_scale=params.noise_scale)
+            s = self._settings()
+            out = self.policy.act(warmup_observation(spec), nfe=s.nfe, sampler=s.sampler, noise_scale=s.noise_scale)
             self.get_logger().info(f"warm-up inference: {out.latency_s * 1000:.1f} ms on {device}")
         inputs = ", ".join(f"{k.removeprefix('topics.')}={v}" for k, v in topics.items())
-        self.get_logger().info(f"configured {params.ckpt} ({self.policy.method_name}, {spec.name}); {inputs}")
+        self.get_logger().info(f"configured {params.ckpt} ({self.policy.method}, {spec.name}); {inputs}")
 
     def _subscribe(self, topic: str, kind: str, name: str) -> None:
         def receive_time() -> float:
@@ -204,7 +206,7 @@ class PolicyNode(LifecycleNode):
             if self.has_parameter(name):
                 self.undeclare_parameter(name)
         self._topic_params.clear()
-        self.params, self.policy, self.inputs, self.ticker = None, None, None, None
+        self.params, self.policy, self.spec, self.inputs, self.ticker = None, None, None, None, None
         gc.collect()  # give the checkpoint's memory back before a new one is loaded
 
     # ------------------------------------------------------------------ the tick

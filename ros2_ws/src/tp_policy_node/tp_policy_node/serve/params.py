@@ -59,10 +59,11 @@ def resolve_device(device: str) -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
-def execute_steps_for(params: PolicyNodeParams, spec: CellSpec) -> int:
-    """K from the parameter or the checkpoint; it must fit in the chunk after the overlap."""
+def execute_steps_for(params: PolicyNodeParams, spec: CellSpec, checkpoint_k: int | None = None) -> int:
+    """K from the parameter, else the checkpoint's (its policy config, else its windows); it must fit in the
+    chunk after the overlap."""
     w = spec.windows
-    k = params.execute_steps or w.execute
+    k = params.execute_steps or checkpoint_k or w.execute
     if k > w.horizon - w.overlap:
         raise ConfigError(
             "execute_steps", f"{k} does not fit a chunk of horizon {w.horizon} after overlap {w.overlap}"
@@ -77,6 +78,11 @@ def check_sampler(params: PolicyNodeParams, method: str) -> None:
         raise ConfigError(
             "sampler", f"{params.sampler!r} does not apply to a {method} checkpoint (use one of {list(ok)})"
         )
+
+
+def noise_scale_for(params: PolicyNodeParams, default_sampler: str) -> float | None:
+    """The noise scale to pass: only the SDE sampler takes one (the other samplers refuse a non-zero one)."""
+    return params.noise_scale if (params.sampler or default_sampler) == "sde" else None
 
 
 # ---------------------------------------------------------------------------------------------- topics

@@ -43,6 +43,11 @@ def warmup_observation(spec: CellSpec, stamp_s: float = 0.0) -> Observation:
     )
 
 
+def default_sampler(policy: Any) -> str:
+    """The sampler `act(sampler=None)` uses: the checkpoint's inference config, else the method's default."""
+    return policy.config.inference.sampler or policy.model.method.default_sampler
+
+
 class ChunkPolicy(Protocol):
     """What the tick needs from `tp_policy_node.policy` (the inference object)."""
 
@@ -120,6 +125,9 @@ class PolicyTicker:
         except ValueError as exc:  # the policy refuses NaN / malformed observations with a ValueError
             return TickOutcome(None, f"policy refused the observation at t={obs.stamp_s:.3f} s: {exc}",
                                key="policy", observation_s=obs.stamp_s)
+        except RuntimeError as exc:  # ... and refuses to return a non-finite chunk
+            return TickOutcome(None, f"policy failed at t={obs.stamp_s:.3f} s: {exc}", key="policy",
+                               observation_s=obs.stamp_s)
         compute = time.perf_counter() - t0
         changes = {"inference_latency_s": max(0.0, self.clock() - chunk.stamp_s)}
         if settings.execute_steps:
