@@ -362,6 +362,12 @@ def _no_demo_reason(asm: EpisodeAssembler) -> str:
 
 
 # ----------------------------------------------------------------------------------------- many bags
+def _worker_init() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core already: OpenCV's own threads would only contend
+
+
 def _task(args: tuple) -> dict:
     path, spec_json, config_json, part = args
     from tp_wam_bridge.config_io import from_dict
@@ -400,7 +406,7 @@ def convert_bags(
     try:
         if workers > 1 and len(tasks) > 1:
             method = "fork" if sys.platform.startswith("linux") else "spawn"
-            pool = multiprocessing.get_context(method).Pool(min(workers, len(tasks)))
+            pool = multiprocessing.get_context(method).Pool(min(workers, len(tasks)), initializer=_worker_init)
             results = pool.imap(_task, tasks)
         else:
             results = map(_task, tasks)
