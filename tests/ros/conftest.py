@@ -89,3 +89,92 @@ def wait_for(predicate, timeout_s: float = 10.0, period_s: float = 0.02) -> bool
 @pytest.fixture()
 def waiter():
     return wait_for
+
+
+def write_tiny_checkpoint(path, spec, seed: int = 0):
+    """A real checkpoint (safetensors + JSON) of an untrained small Temporal Policy for `spec`."""
+    import dataclasses
+
+    import numpy as np
+    import torch
+
+    from tp_policy_node.checkpoint import write_checkpoint
+    from tp_policy_node.data.layout import DataLayout
+    from tp_policy_node.data.normalizer import Normalizer
+    from tp_policy_node.policy.config import EncoderConfig, UNetConfig, preset
+    from tp_policy_node.policy.model import PolicyModel
+
+    torch.manual_seed(seed)
+    cfg = dataclasses.replace(
+        preset("cpu"),
+        unet=UNetConfig(down_dims=(16, 32), kernel_size=5, n_groups=8, time_embed_dim=16),
+        encoder=EncoderConfig(width=8, stages=2, num_keypoints=8, feature_dim=16, resize=(32, 32), crop=(28, 28)),
+    )
+    layout = DataLayout.from_spec(spec)
+    model = PolicyModel(cfg, layout)
+    rng = np.random.default_rng(seed)
+    meta = {
+        "method": model.method.to_dict(),
+        "policy_config": cfg.to_dict(),
+        "layout": layout.to_dict(),
+        "cell_spec": spec.to_dict(),
+        "normalizers": {
+            "state": Normalizer.fit(rng.normal(size=(256, layout.state_dim)) * 0.3, names=layout.state_names).to_dict(),
+            "low_dim": Normalizer.fit(rng.normal(size=(256, layout.low_dim_dim))).to_dict(),
+        },
+        "weights": {"kind": "raw"},
+    }
+    return write_checkpoint(path, meta, model.state_dict())
+
+
+class BagPlayer:
+    """Publishes a recorded bag from a probe node at its recorded pace, with its log time on /clock."""
+
+    def __init__(self, node, bag, qos_for):
+        from rclpy.serialization import deserialize_message
+        from rosgraph_msgs.msg import Clock
+
+        from tp_policy_node.data.bag_reader import BagSource
+        from tp_wam_bridge.nodes.ros_factory import RclpyFactory
+
+        factory = RclpyFactory()
+        self.messages = []  # (log_s, topic, rclpy message)
+        with BagSource(bag) as src:
+            types = {t: info.msgtype for t, info in src.topics.items()}
+            for raw in src.messages():
+                cls = factory.message_class(types[raw.topic])
+                self.messages.append((raw.log_time_ns * 1e-9, raw.topic, deserialize_message(bytes(raw.data), cls)))
+        self.publishers = {t: node.create_publisher(factory.message_class(m), t, qos_for(t)) for t, m in types.items()}
+        self.clock_pub = node.create_publisher(Clock, "/clock", 10)
+        self.node = node
+        self.clock_cls = Clock
+
+    def play(self, start_s=None, stop_s=None, on_time=None):
+        """Publish messages with log times in [start_s, stop_s), pacing by the wall clock."""
+        from builtin_interfaces.msg import Time
+
+        msgs = [m for m in self.messages if (start_s is None or m[0] >= start_s) and (stop_s is None or m[0] < stop_s)]
+        if not msgs:
+            return
+        wall0, log0 = time.monotonic(), msgs[0][0]
+        for log_s, topic, msg in msgs:
+            delay = (log_s - log0) - (time.monotonic() - wall0)
+            if delay > 0:
+                time.sleep(delay)
+            sec, nsec = divmod(int(round(log_s * 1e9)), 1_000_000_000)
+            self.clock_pub.publish(self.clock_cls(clock=Time(sec=sec, nanosec=nsec)))
+            self.publishers[topic].publish(msg)
+            if on_time is not None:
+                on_time(log_s)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint():
+    """write_tiny_checkpoint(path, spec) -> checkpoint dir."""
+    return write_tiny_checkpoint
+
+
+@pytest.fixture(scope="session")
+def bag_player():
+    """BagPlayer(node, bag, qos_for): republishes a bag at its recorded pace with /clock."""
+    return BagPlayer
