@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from tp_wam_bridge.cell_io import ArmCommand, ArmState
 from tp_wam_bridge.model.wam import ArmModel
@@ -73,6 +74,7 @@ class ArmDynamics:
         self.q = self.arm.clamp(q0)
         self.dq = np.zeros(self.arm.nq)
         self.tau = self.arm.gravity(self.q)
+        self._refresh, self._h = 0, None
 
     def state(self, stamp_s: float) -> ArmState:
         return ArmState(stamp_s=stamp_s, q_rad=self.q.copy(), dq_rad_s=self.dq.copy(), tau_nm=self.tau.copy())
@@ -86,81 +88,94 @@ class ArmDynamics:
         gravity compensation comes on top (the caps alone cannot hold the arm up). A q_ref outside the joint
         limits is clamped into them first (a target beyond a stop is never followed).
         """
-        arm, names = self.arm, self.arm.joint_names
-        who = arm.name
+        arm = self.arm
         tau = np.zeros(arm.nq)
         if command.tau_nm is not None:
-            ff = self._vector(command.tau_nm, f"{who} command tau_nm")
-            tau += ff
+            tau += self._vector(command.tau_nm, "tau_nm")
+        kd = None
         if command.q_ref_rad is not None:
-            q_ref = arm.clamp(self._vector(command.q_ref_rad, f"{who} command q_ref_rad"))
-            kp = arm.stock_kp if command.kp is None else self._vector(command.kp, f"{who} command kp")
-            kd = arm.stock_kd if command.kd is None else self._vector(command.kd, f"{who} command kd")
-            dq_ref = (np.zeros(arm.nq) if command.dq_ref_rad_s is None
-                      else self._vector(command.dq_ref_rad_s, f"{who} command dq_ref_rad_s"))
-            tau += kp * (q_ref - self.q) + kd * (dq_ref - self.dq)
-        elif command.dq_ref_rad_s is not None:
-            # Velocity damping toward dq_ref without a position target (kd only).
-            kd = arm.stock_kd if command.kd is None else self._vector(command.kd, f"{who} command kd")
-            tau += kd * (self._vector(command.dq_ref_rad_s, f"{who} command dq_ref_rad_s") - self.dq)
-        _check_finite(f"{who} commanded torque", tau, names)
+            q_ref = np.minimum(np.maximum(self._vector(command.q_ref_rad, "q_ref_rad"), arm.lower_rad), arm.upper_rad)
+            kp = arm.stock_kp if command.kp is None else self._vector(command.kp, "kp")
+            tau += kp * (q_ref - self.q)
+        if command.q_ref_rad is not None or command.dq_ref_rad_s is not None:
+            # Without q_ref, dq_ref alone damps toward a velocity (kd only).
+            kd = arm.stock_kd if command.kd is None else self._vector(command.kd, "kd")
+            dq_ref = 0.0 if command.dq_ref_rad_s is None else self._vector(command.dq_ref_rad_s, "dq_ref_rad_s")
+            tau += kd * (dq_ref - self.dq)
+        if not np.isfinite(tau).all():
+            self._diagnose(command)
         limit = arm.torque_limit_nm
         saturated = np.abs(tau) > limit
-        tau = np.clip(tau, -limit, limit)
+        tau = np.minimum(np.maximum(tau, -limit), limit)
         if command.gravity_comp:
-            tau += arm.gravity(self.q)
+            tau += pin.computeGeneralizedGravity(arm.model, arm.data, self.q)
         peak = arm.motor_limit_nm
         saturated |= np.abs(tau) > peak
-        return AppliedTorque(motor_nm=np.clip(tau, -peak, peak), saturated=saturated)
+        return AppliedTorque(motor_nm=np.minimum(np.maximum(tau, -peak), peak), saturated=saturated)
 
     def _vector(self, values, label: str) -> np.ndarray:
         arr = np.asarray(values, dtype=np.float64)
         if arr.shape != (self.arm.nq,):
-            raise SimFault(f"{label} has shape {arr.shape}, expected ({self.arm.nq},)")
-        _check_finite(label, arr, self.arm.joint_names)
+            raise SimFault(f"{self.arm.name} command {label} has shape {arr.shape}, expected ({self.arm.nq},)")
         return arr
 
+    def _diagnose(self, command: ArmCommand) -> None:
+        """Name the non-finite part of a command (only called once the torque came out non-finite)."""
+        for label in ("tau_nm", "q_ref_rad", "dq_ref_rad_s", "kp", "kd"):
+            values = getattr(command, label)
+            if values is not None:
+                _check_finite(f"{self.arm.name} command {label}", np.asarray(values, dtype=np.float64),
+                              self.arm.joint_names)
+        raise SimFault(f"{self.arm.name} commanded torque is not finite")
+
     # -------------------------------------------------------------------- integration
+    INERTIA_REFRESH_STEPS = 10  # the diagonal of M changes slowly: refresh it every few substeps
+
     def step(self, command: ArmCommand, dt_s: float, external_tau_nm: np.ndarray | None = None) -> AppliedTorque:
         """Advance one control cycle of `dt_s` under `command` (+ an external joint torque, not limited)."""
         applied = self.motor_torque(command)
         tau = applied.motor_nm
         if external_tau_nm is not None:
-            ext = self._vector(external_tau_nm, f"{self.arm.name} external torque")
+            ext = self._vector(external_tau_nm, "external torque")
             tau = tau + ext
+            if not np.isfinite(tau).all():
+                _check_finite(f"{self.arm.name} external torque", ext, self.arm.joint_names)
         self.tau = applied.motor_nm
         h = dt_s / self.substeps
-        arm = self.arm
+        model, data = self.arm.model, self.arm.data
+        lo, hi = self.arm.lower_rad, self.arm.upper_rad
+        q, dq = self.q, self.dq
         for _ in range(self.substeps):
-            ddq = arm.forward_dynamics(self.q, self.dq, tau)
-            dq = self.dq + h * ddq
-            dq = self._dissipate(dq, h)
-            q = self.q + h * dq
-            q, dq = self._stops(q, dq)
-            self.q, self.dq = q, dq
-        if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.dq))):
-            raise SimFault(f"{arm.name} state became non-finite (q {self.q.tolist()}, dq {self.dq.tolist()})")
-        fast = np.abs(self.dq) > self.velocity_fault_rad_s
-        if fast.any():
-            joints = [arm.joint_names[i] for i in np.flatnonzero(fast)]
-            raise SimFault(f"{arm.name} diverged: joints {joints} exceed {self.velocity_fault_rad_s} rad/s "
-                           f"(dq {np.round(self.dq, 2).tolist()})")
+            if self._refresh <= 0 or h != self._h:
+                # Implicit viscous damping and Coulomb friction use the joint's effective inertia, the
+                # diagonal of M (armature included).
+                inertia = np.diagonal(pin.crba(model, data, q)).copy()
+                self._damp = 1.0 / (1.0 + h * self.viscous_damping_nm_s / inertia)
+                self._friction_dv = h * self.coulomb_friction_nm / inertia
+                self._refresh, self._h = self.INERTIA_REFRESH_STEPS, h
+            self._refresh -= 1
+            dq = (dq + h * pin.aba(model, data, q, dq, tau)) * self._damp
+            # Coulomb friction as a velocity decrement that cannot reverse a joint.
+            dq = np.sign(dq) * np.maximum(np.abs(dq) - self._friction_dv, 0.0)
+            q = q + h * dq
+            if ((q < lo) | (q > hi)).any():
+                q, dq = self._stops(q, dq)
+        self.q, self.dq = q, dq
+        fastest = np.abs(dq).max()
+        if not fastest <= self.velocity_fault_rad_s:  # also true for NaN
+            if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+                raise SimFault(f"{self.arm.name} state became non-finite (q {q.tolist()}, dq {dq.tolist()})")
+            joints = [self.arm.joint_names[i] for i in np.flatnonzero(np.abs(dq) > self.velocity_fault_rad_s)]
+            raise SimFault(f"{self.arm.name} diverged: joints {joints} exceed {self.velocity_fault_rad_s} rad/s "
+                           f"(dq {np.round(dq, 2).tolist()})")
         return applied
 
-    def _dissipate(self, dq: np.ndarray, h: float) -> np.ndarray:
-        """Implicit viscous damping, then Coulomb friction as a velocity decrement that cannot reverse a joint."""
-        # Effective joint inertia: the diagonal of M (CRBA costs a few us, cheap enough for every substep).
-        inertia = np.diag(self.arm.mass_matrix(self.q))
-        dq = dq / (1.0 + h * self.viscous_damping_nm_s / inertia)
-        decrement = h * self.coulomb_friction_nm / inertia
-        return np.sign(dq) * np.maximum(np.abs(dq) - decrement, 0.0)
-
     def _stops(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inelastic joint stops: clamp the position, remove the outward velocity."""
         lo, hi = self.arm.lower_rad, self.arm.upper_rad
         below, above = q < lo, q > hi
-        if below.any() or above.any():
-            q = np.clip(q, lo, hi)
-            dq = dq.copy()
-            dq[below] = np.maximum(dq[below], 0.0)
-            dq[above] = np.minimum(dq[above], 0.0)
+        q = np.minimum(np.maximum(q, lo), hi)
+        dq = dq.copy()
+        dq[below] = np.maximum(dq[below], 0.0)
+        dq[above] = np.minimum(dq[above], 0.0)
         return q, dq

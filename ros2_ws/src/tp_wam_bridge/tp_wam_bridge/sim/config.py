@@ -128,10 +128,10 @@ class SceneConfig:
     table_height_m: float = -0.35  # table top below the shoulder
     table_x_m: tuple[float, float] = (-0.25, 1.05)
     table_y_m: tuple[float, float] = (-0.75, 0.75)
-    mug_x_m: tuple[float, float] = (0.50, 0.60)
+    mug_x_m: tuple[float, float] = (0.62, 0.72)
     mug_y_m: tuple[float, float] = (0.13, 0.23)
     mug_yaw_rad: tuple[float, float] = (-2.1, -1.05)  # direction of the handle (-pi/2: toward -y)
-    tree_x_m: tuple[float, float] = (0.60, 0.66)  # trunk position
+    tree_x_m: tuple[float, float] = (0.64, 0.70)  # trunk position
     tree_y_m: tuple[float, float] = (-0.28, -0.22)
     peg_yaw_rad: tuple[float, float] = (3.0, 3.28)  # peg direction out of the trunk (pi: toward the robot)
     mug: MugGeometry = field(default_factory=MugGeometry)
@@ -162,7 +162,7 @@ class FrontCameraConfig:
     """The fixed third-person camera: eye, look-at point and world up."""
 
     eye_m: tuple[float, float, float] = (1.40, -0.80, 0.38)
-    target_m: tuple[float, float, float] = (0.50, -0.04, -0.22)
+    target_m: tuple[float, float, float] = (0.58, -0.04, -0.22)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
 

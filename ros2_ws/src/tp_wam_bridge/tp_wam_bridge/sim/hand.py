@@ -9,6 +9,8 @@ contact angle, as the real hand's fingers stall on an object.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tp_wam_bridge.cell_io import HandState
@@ -31,35 +33,46 @@ class SimHand:
         self.q = np.clip(np.array(self.config.initial_q_rad, dtype=np.float64), self.lower, self.upper)
         self.dq = np.zeros(self.N_JOINTS)
         self.command = HandCommandData(0.0, 0.0, 0.0)
+        self._velocity = np.zeros(self.N_JOINTS)
         self.blocked_at_rad: float | None = None  # fingers stall here while an object is held
+        self._last_input = None
+        self._alpha_dt = None
 
     def set_command(self, command: HandCommandData) -> None:
         spread, grasp = float(command.spread_velocity_rad_s), float(command.grasp_velocity_rad_s)
-        if not (np.isfinite(spread) and np.isfinite(grasp)):
+        if (spread, grasp) == self._last_input:
+            return  # the bridge repeats its applied command every cycle
+        if not (math.isfinite(spread) and math.isfinite(grasp)):
             raise SimFault(f"hand command is not finite: spread {spread}, grasp {grasp}")
+        self._last_input = (spread, grasp)
         v = self.max_velocity_rad_s
-        self.command = HandCommandData(command.stamp_s, float(np.clip(spread, -v, v)), float(np.clip(grasp, -v, v)))
+        self.command = HandCommandData(command.stamp_s, min(max(spread, -v), v), min(max(grasp, -v), v))
+        c = self.command
+        self._velocity = np.array([c.spread_velocity_rad_s] + [c.grasp_velocity_rad_s] * 3)
 
     def commanded_velocity(self) -> np.ndarray:
-        c = self.command
-        return np.array([c.spread_velocity_rad_s, c.grasp_velocity_rad_s, c.grasp_velocity_rad_s,
-                         c.grasp_velocity_rad_s])
+        return self._velocity
 
     def step(self, dt_s: float) -> None:
-        alpha = 1.0 - np.exp(-dt_s / self.config.velocity_time_constant_s)
+        if self._alpha_dt is None or self._alpha_dt[1] != dt_s:
+            self._alpha_dt = (1.0 - np.exp(-dt_s / self.config.velocity_time_constant_s), dt_s)
+        alpha = self._alpha_dt[0]
         self.dq = self.dq + alpha * (self.commanded_velocity() - self.dq)
         q = self.q + dt_s * self.dq
-        upper = self.upper.copy()
+        upper = self.upper
         if self.blocked_at_rad is not None:
+            upper = upper.copy()
             upper[1:] = np.minimum(upper[1:], self.blocked_at_rad)
         stopped = (q <= self.lower) | (q >= upper)
-        self.q = np.clip(q, self.lower, upper)
-        self.dq[stopped] = 0.0
+        self.q = np.minimum(np.maximum(q, self.lower), upper)
+        if stopped.any():
+            self.dq[stopped] = 0.0
 
     @property
     def finger_rad(self) -> float:
         """Mean proximal angle of the three fingers [rad] (0 open, 2.443 closed)."""
-        return float(np.mean(self.q[1:]))
+        q = self.q
+        return (float(q[1]) + float(q[2]) + float(q[3])) / 3.0
 
     def state(self, stamp_s: float) -> HandState:
         return HandState(stamp_s=stamp_s, q_rad=self.q.copy(), dq_rad_s=self.dq.copy())

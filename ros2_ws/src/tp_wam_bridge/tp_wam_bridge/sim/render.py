@@ -129,70 +129,153 @@ def _circle(center: np.ndarray, axis_u: np.ndarray, axis_v: np.ndarray, radius: 
 
 
 class Painter:
-    """Collects world-frame primitives for one camera and paints them far to near."""
+    """Collects world-frame primitives for one camera and paints them far to near.
+
+    Geometry is gathered first and transformed, clipped and projected in a few vectorized numpy calls; the
+    per-primitive work left is the OpenCV drawing call itself.
+    """
 
     def __init__(self, camera: Camera, antialias: bool):
         self.camera = camera
-        self.items: list[tuple[float, int, tuple]] = []
         self.line_type = cv2.LINE_AA if antialias else cv2.LINE_8
-        self._order = 0
+        self._polys: list[tuple[np.ndarray, tuple, np.ndarray | None, bool]] = []
+        self._caps: list[tuple[np.ndarray, np.ndarray, float, tuple, bool]] = []
+        self._lines: list[tuple[np.ndarray, np.ndarray, tuple, int]] = []
+        self._poly_order: list[int] = []
+        self._cap_order: list[int] = []
+        self._line_order: list[int] = []
+        self._counter = 0  # insertion order, the tie-breaker and the order of unsorted layers
 
     def polygon(self, world: np.ndarray, color, normal: np.ndarray | None = None, outline: bool = False) -> None:
-        cam = self.camera.to_cam(world)
-        if normal is not None:
-            # Back faces of closed shapes are hidden by their front faces; skip them.
-            view = world.mean(axis=0) - self.camera.pos
-            if float(normal @ view) > 0:
-                return
-        cam = _clip_polygon(cam, self.camera.near_m)
-        if len(cam) < 3:
-            return
-        self._add(float(cam[:, 2].mean()), ("poly", cam, _shade(color, normal), outline))
+        self._poly_order.append(self._next())
+        self._polys.append((np.asarray(world, dtype=np.float64), color, normal, outline))
 
     def capsule(self, a: np.ndarray, b: np.ndarray, radius_m: float, color, outline: bool = True) -> None:
-        cam = self.camera.to_cam(np.vstack([a, b]))
-        seg = _clip_segment(cam[0], cam[1], self.camera.near_m)
-        if seg is None:
-            return
-        self._add(float(0.5 * (seg[0][2] + seg[1][2])), ("capsule", seg, radius_m, color, outline))
+        self._cap_order.append(self._next())
+        self._caps.append((np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64), radius_m, color,
+                           outline))
 
-    def _add(self, depth: float, item: tuple) -> None:
-        self._order += 1
-        self.items.append((depth, self._order, item))
+    def _next(self) -> int:
+        self._counter += 1
+        return self._counter
 
     def paint(self, image: np.ndarray, by_depth: bool = True) -> np.ndarray:
         """Paint far to near (by_depth) or in the order added (coplanar layers such as the table's)."""
-        cam = self.camera
-        items = sorted(self.items, key=lambda it: (-it[0], it[1])) if by_depth else self.items
-        for _, _, item in items:
-            if item[0] == "poly":
-                _, pts, color, outline = item
-                px = np.round(cam.project(pts) * 16).astype(np.int32)  # 4 fractional bits
-                cv2.fillPoly(image, [px], color, self.line_type, shift=4)
+        items = self._poly_items() + self._capsule_items()
+        if by_depth:
+            items.sort(key=lambda it: (-it[0], it[1]))
+        else:
+            items.sort(key=lambda it: it[1])
+        lt = self.line_type
+        for _, _, kind, data in items:
+            if kind == 0:
+                px, color, outline = data
+                cv2.fillPoly(image, [px], color, lt, shift=4)
                 if outline:
-                    cv2.polylines(image, [px], True, OUTLINE, 1, self.line_type, shift=4)
+                    cv2.polylines(image, [px], True, OUTLINE, 1, lt, shift=4)
+            elif kind == 2:
+                px, color, thickness = data
+                cv2.polylines(image, px, False, color, thickness, lt, shift=4)
             else:
-                _, (a, b), radius, color, outline = item
-                self._capsule(image, a, b, radius, color, outline)
+                for quad, c0, c1, r0, r1, color in data:
+                    if quad is not None:
+                        cv2.fillConvexPoly(image, quad, color, lt, shift=4)
+                    cv2.circle(image, c0, r0, color, -1, lt, shift=4)
+                    cv2.circle(image, c1, r1, color, -1, lt, shift=4)
         return image
 
-    def _capsule(self, image: np.ndarray, a: np.ndarray, b: np.ndarray, radius: float, color, outline: bool):
-        """A capsule as its silhouette: a trapezoid between two end discs, each end sized by its own depth."""
+    # -------------------------------------------------------------------- batched geometry
+    def _poly_items(self) -> list:
         cam = self.camera
-        pts = cam.project(np.vstack([a, b]))
-        r = radius * cam.fx / np.array([a[2], b[2]])
-        d = pts[1] - pts[0]
-        length = float(np.hypot(d[0], d[1]))
-        layers = ((OUTLINE, 1.0), (color, 0.0)) if outline and r.max() >= 2.0 else ((color, 0.0),)
-        for col, grow in layers:
-            rr = r + grow
-            if length > 1e-6:
-                n = np.array([-d[1], d[0]]) / length
-                quad = np.array([pts[0] + n * rr[0], pts[1] + n * rr[1], pts[1] - n * rr[1], pts[0] - n * rr[0]])
-                cv2.fillConvexPoly(image, np.round(quad * 16).astype(np.int32), col, self.line_type, shift=4)
-            for k in (0, 1):
-                center = (int(round(pts[k, 0] * 16)), int(round(pts[k, 1] * 16)))
-                cv2.circle(image, center, int(round(rr[k] * 16)), col, -1, self.line_type, shift=4)
+        out = []
+        if not self._polys:
+            return out
+        sizes = [len(p[0]) for p in self._polys]
+        cam_pts = cam.to_cam(np.concatenate([p[0] for p in self._polys]))
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        for i, (world, color, normal, outline) in enumerate(self._polys):
+            order = self._poly_order[i]
+            if normal is not None:
+                # Back faces of closed shapes are hidden by their front faces; skip them.
+                if float(normal @ (world[0] - cam.pos)) > 0:
+                    continue
+                color = _shade(color, normal)
+            pts = cam_pts[offsets[i]:offsets[i + 1]]
+            if pts[:, 2].min() < cam.near_m:
+                pts = _clip_polygon(pts, cam.near_m)
+                if len(pts) < 3:
+                    continue
+            px = np.round(cam.project(pts) * 16).astype(np.int32)
+            out.append((float(pts[:, 2].mean()), order, 0, (px, color, outline)))
+        return out
+
+    def _capsule_items(self) -> list:
+        cam = self.camera
+        if not self._caps:
+            return self._line_items()
+        n = len(self._caps)
+        ends = cam.to_cam(np.concatenate([np.vstack([c[0] for c in self._caps]),
+                                          np.vstack([c[1] for c in self._caps])]))
+        a, b = ends[:n], ends[n:]
+        near = cam.near_m
+        keep = (a[:, 2] >= near) | (b[:, 2] >= near)
+        for k in np.flatnonzero(keep & ((a[:, 2] < near) | (b[:, 2] < near))):
+            a[k], b[k] = _clip_segment(a[k], b[k], near)
+        za, zb = np.maximum(a[:, 2], near), np.maximum(b[:, 2], near)
+        pa = np.column_stack([cam.fx * a[:, 0] / za + cam.cx, cam.fy * a[:, 1] / za + cam.cy])
+        pb = np.column_stack([cam.fx * b[:, 0] / zb + cam.cx, cam.fy * b[:, 1] / zb + cam.cy])
+        radius = np.array([c[2] for c in self._caps])
+        ra, rb = radius * cam.fx / za, radius * cam.fx / zb
+        d = pb - pa
+        length = np.hypot(d[:, 0], d[:, 1])
+        nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(length, 1e-9)[:, None]
+        depth = (0.5 * (za + zb)).tolist()
+        outline = np.array([c[4] for c in self._caps]) & (np.maximum(ra, rb) >= 2.0)
+        has_quad = (length > 1e-6).tolist()
+        layers = []
+        for grow in (1.0, 0.0):
+            r0, r1 = (ra + grow)[:, None], (rb + grow)[:, None]
+            quad = np.stack([pa + nrm * r0, pb + nrm * r1, pb - nrm * r1, pa - nrm * r0], axis=1)
+            layers.append((
+                np.round(quad * 16).astype(np.int32),
+                np.round(pa * 16).astype(np.int32).tolist(),
+                np.round(pb * 16).astype(np.int32).tolist(),
+                np.round(r0[:, 0] * 16).astype(np.int32).tolist(),
+                np.round(r1[:, 0] * 16).astype(np.int32).tolist(),
+            ))
+        out = []
+        for k in np.flatnonzero(keep).tolist():
+            color = self._caps[k][3]
+            parts = []
+            for li, (quads, c0, c1, r0, r1) in enumerate(layers):
+                if li == 0 and not outline[k]:
+                    continue
+                parts.append((quads[k] if has_quad[k] else None, tuple(c0[k]), tuple(c1[k]), r0[k], r1[k],
+                              OUTLINE if li == 0 else color))
+            out.append((depth[k], self._cap_order[k], 1, parts))
+        out += self._line_items()
+        return out
+
+    def lines(self, starts: np.ndarray, ends: np.ndarray, color, thickness_px: int = 1) -> None:
+        """A batch of thin lines of one colour, drawn in one call (painted where they were added)."""
+        self._line_order.append(self._next())
+        self._lines.append((np.asarray(starts, dtype=np.float64), np.asarray(ends, dtype=np.float64), color,
+                            thickness_px))
+
+    def _line_items(self) -> list:
+        cam, out = self.camera, []
+        for i, (starts, ends, color, thickness) in enumerate(self._lines):
+            a, b = cam.to_cam(starts), cam.to_cam(ends)
+            segs = []
+            for k in range(len(a)):
+                seg = _clip_segment(a[k], b[k], cam.near_m)
+                if seg is not None:
+                    segs.append(seg)
+            if segs:
+                pts = cam.project(np.array(segs).reshape(-1, 3)).reshape(-1, 2, 2)
+                px = np.round(pts * 16).astype(np.int32)
+                out.append((np.inf, self._line_order[i], 2, (list(px), color, thickness)))
+        return out
 
 
 class CellRenderer:
@@ -209,6 +292,7 @@ class CellRenderer:
         f = render.front
         self.cameras["front"].set_pose(*look_at(f.eye_m, f.target_m, f.up))
         self._front_background = None
+        self._sky: dict[tuple[int, int], np.ndarray] = {}
 
     # -------------------------------------------------------------------- public
     def render(self, camera_name: str, snap: RenderSnapshot) -> np.ndarray:
@@ -234,10 +318,14 @@ class CellRenderer:
 
     # -------------------------------------------------------------------- static parts
     def _static_image(self, cam: Camera) -> np.ndarray:
-        h, w = cam.height, cam.width
-        ramp = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
-        top, bottom = np.array(SKY_TOP, np.float32), np.array(SKY_BOTTOM, np.float32)
-        image = np.broadcast_to((top * (1 - ramp) + bottom * ramp).astype(np.uint8), (h, w, 3)).copy()
+        key = (cam.height, cam.width)
+        if key not in self._sky:
+            h, w = key
+            ramp = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
+            top, bottom = np.array(SKY_TOP, np.float32), np.array(SKY_BOTTOM, np.float32)
+            self._sky[key] = np.ascontiguousarray(
+                np.broadcast_to((top * (1 - ramp) + bottom * ramp).astype(np.uint8), (h, w, 3)))
+        image = self._sky[key].copy()
         painter = Painter(cam, self.render_config.antialias)
         self._table(painter)
         return painter.paint(image, by_depth=False)
@@ -254,13 +342,11 @@ class CellRenderer:
         p.polygon(top, TABLE, Z_UP)
         self._mat_and_base(p)
         # Grid lines every 0.1 m give the wrist camera texture to see motion against (drawn as thin strips).
-        painter_items = []
-        for x in np.arange(np.ceil(x0 * 10) / 10, x1, 0.1):
-            painter_items.append((np.array([x, y0, z]), np.array([x, y1, z])))
-        for y in np.arange(np.ceil(y0 * 10) / 10, y1, 0.1):
-            painter_items.append((np.array([x0, y, z]), np.array([x1, y, z])))
-        for a, b in painter_items:
-            p.capsule(a + [0, 0, 1e-4], b + [0, 0, 1e-4], 0.002, TABLE_LINE, outline=False)
+        xs = np.arange(np.ceil(x0 * 10) / 10, x1, 0.1)
+        ys = np.arange(np.ceil(y0 * 10) / 10, y1, 0.1)
+        starts = np.array([[x, y0, z] for x in xs] + [[x0, y, z] for y in ys])
+        ends = np.array([[x, y1, z] for x in xs] + [[x1, y, z] for y in ys])
+        p.lines(starts, ends, TABLE_LINE, 1)
 
     def _mat_and_base(self, p: Painter) -> None:
         """A placemat under the mug region and the WAM's base plate."""

@@ -96,6 +96,9 @@ class MugHangScene:
             tree_xy_m=(float(rng.uniform(*c.tree_x_m)), float(rng.uniform(*c.tree_y_m))),
             peg_yaw_rad=float(rng.uniform(*c.peg_yaw_rad)),
         )
+        self._peg_origin = np.array([*self.layout.tree_xy_m, c.table_height_m + c.tree.peg_height_m])
+        self._peg_axis = rot_z(self.layout.peg_yaw_rad)[:, 0]
+        self._peg_across = np.cross(Z, self._peg_axis)
         self.mug_pos = np.array([*self.layout.mug_xy_m, c.table_height_m])
         self.mug_rot = rot_z(self.layout.mug_yaw_rad)
         self.mug_state = "on_table"
@@ -108,12 +111,11 @@ class MugHangScene:
     # -------------------------------------------------------------------- geometry
     @property
     def peg_origin(self) -> np.ndarray:
-        c = self.config
-        return np.array([*self.layout.tree_xy_m, c.table_height_m + c.tree.peg_height_m])
+        return self._peg_origin.copy()
 
     @property
     def peg_axis(self) -> np.ndarray:
-        return rot_z(self.layout.peg_yaw_rad)[:, 0]
+        return self._peg_axis.copy()
 
     def peg_tip(self) -> np.ndarray:
         t = self.config.tree
@@ -148,6 +150,19 @@ class MugHangScene:
             and tilt <= tol.grasp_tilt_rad
         )
         return Check(ok, {"radial_m": radial, "height_m": height, "yaw_rad": yaw, "tilt_rad": tilt})
+
+    def hang_ok(self) -> bool:
+        """hang_check().ok, cheaply (evaluated every cycle while the mug is carried)."""
+        tree, tol = self.config.tree, self.config.tolerances
+        rel = self.mug_pos + self.mug_rot @ self.hole_in_mug - self._peg_origin
+        along = float(rel @ self._peg_axis) - tree.trunk_radius_m
+        return (
+            abs(float(rel @ self._peg_across)) <= tol.hang_lateral_m
+            and abs(float(rel[2])) <= tol.hang_vertical_m
+            and tol.hang_min_along_m <= along <= tree.peg_length_m - tol.hang_tip_margin_m
+            and abs(float(self.mug_rot[:, 1] @ self._peg_axis)) >= np.cos(tol.hang_angle_rad)
+            and float(self.mug_rot[2, 2]) >= np.cos(tol.hang_tilt_rad)
+        )
 
     def hang_check(self) -> Check:
         tree, tol = self.config.tree, self.config.tolerances
@@ -194,7 +209,7 @@ class MugHangScene:
             return
         if self.mug_pos[2] - self.config.table_height_m >= self.config.tolerances.lift_m:
             self._reach("carried", t_s)
-            if self.hang_check().ok:
+            if "aligned" not in self.reached and self.hang_ok():
                 self._reach("aligned", t_s)
 
     def _grasp(self, t_s, tool_pos, tool_rot, hand, check: Check) -> None:
