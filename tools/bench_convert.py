@@ -30,10 +30,11 @@ from tp_wam_bridge.cell_spec import load_cell_spec
 _RUN = r"""
 import json, resource, sys, time
 from tp_wam_bridge.cell_spec import load_cell_spec
-from tp_policy_node.data.converter import convert_bags
-bags, out, workers = json.loads(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+from tp_policy_node.data.converter import ConverterConfig, convert_bags
+bags, out, workers, comp = json.loads(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4]
 t0 = time.perf_counter()
-s = convert_bags(bags, load_cell_spec("cell_sim"), out, workers=workers, progress=False)
+config = ConverterConfig(image_compression=comp)
+s = convert_bags(bags, load_cell_spec("cell_sim"), out, config, workers=workers, progress=False)
 wall = time.perf_counter() - t0
 self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
@@ -62,11 +63,11 @@ def load() -> str:
         return "uptime unavailable"
 
 
-def run(bags: list[Path], out: Path, workers: int) -> dict:
+def run(bags: list[Path], out: Path, workers: int, compression: str) -> dict:
     if out.exists():
         out.unlink()
-    proc = subprocess.run([sys.executable, "-c", _RUN, json.dumps([str(b) for b in bags]), str(out), str(workers)],
-                          capture_output=True, text=True)
+    args = [json.dumps([str(b) for b in bags]), str(out), str(workers), compression]
+    proc = subprocess.run([sys.executable, "-c", _RUN, *args], capture_output=True, text=True)
     if proc.returncode != 0:
         raise SystemExit(f"conversion failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -86,6 +87,8 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--memory-durations", type=float, nargs="*", default=[30.0, 120.0])
+    p.add_argument("--image-compression", nargs="+", default=["lzf", "none"], choices=["lzf", "gzip", "none"],
+                   help="dataset image compression(s) to measure (the format's default is lzf)")
     p.add_argument("--keep", help="folder for the generated bags (reused when present); default: a temp folder")
     args = p.parse_args()
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_convert_"))
@@ -95,13 +98,14 @@ def main() -> None:
         size_mb = sum(f.stat().st_size for b in bags for f in b.iterdir()) / 1e6
         before = load()
         rows = []
-        for w in args.workers:
-            r = run(bags, root / "out.hdf5", w)
-            rows.append((f"{len(bags)} x {args.duration:.0f} s bags, --workers {w}", r))
+        for comp in args.image_compression:
+            for w in args.workers:
+                r = run(bags, root / "out.hdf5", w, comp)
+                rows.append((f"{len(bags)} x {args.duration:.0f} s bags, --workers {w}, images {comp}", r))
         for d in args.memory_durations:
             bag = make_bag(root / f"demo_{d:.0f}s_mem", d, 100)
-            r = run([bag], root / "out.hdf5", 1)
-            rows.append((f"1 x {d:.0f} s bag, --workers 1", r))
+            r = run([bag], root / "out.hdf5", 1, args.image_compression[0])
+            rows.append((f"1 x {d:.0f} s bag, --workers 1, images {args.image_compression[0]}", r))
         after = load()
     finally:
         if not args.keep:

@@ -68,6 +68,17 @@ def test_inspect_and_convert_tools(make_bag, tmp_path, sim_spec):
         assert len(ds.demo_names) == 2
     summary = json.loads((tmp_path / "ds.summary.json").read_text())
     assert summary["totals"]["demos"] == 2 and summary["workers"] == 2
+    cfg = tmp_path / "conv.yaml"
+    cfg.write_text("episodes: {on_gap: drop, min_demo_s: 0.5}\nduplicate_stamps: fail\n")
+    _tool("tools/convert_bags.py", str(bags / "a"), "--out", str(tmp_path / "c.hdf5"), "--config", str(cfg),
+          "--quiet", check_rc=0)
+    with DatasetFile(tmp_path / "c.hdf5") as ds:
+        saved = json.loads(ds.attrs["converter_config"])
+    assert saved["episodes"]["on_gap"] == "drop" and saved["duplicate_stamps"] == "fail"
+    cfg.write_text("episodes: {on_gap: sometimes}\n")
+    proc = _tool("tools/convert_bags.py", str(bags), "--out", str(tmp_path / "d.hdf5"), "--config", str(cfg),
+                 check_rc=2)
+    assert "episodes.on_gap" in proc.stderr and "sometimes" in proc.stderr
     empty = tmp_path / "empty_dir"
     (empty / "junk.mcap").parent.mkdir()
     (empty / "junk.mcap").write_bytes(b"not an mcap file")

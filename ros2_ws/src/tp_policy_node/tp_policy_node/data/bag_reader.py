@@ -12,6 +12,7 @@ first unreadable record: everything before the damage is kept, and `BagSource.sa
 from __future__ import annotations
 
 import os
+import re
 import struct
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
@@ -150,7 +151,9 @@ class BagSource:
     def _storage_files(self) -> list[Path]:
         if self.path.is_file():
             return [self.path]
-        return sorted(f for f in self.path.iterdir() if f.suffix in BAG_SUFFIXES and f.is_file())
+        files = [f for f in self.path.iterdir() if f.suffix in BAG_SUFFIXES and f.is_file()]
+        # Split recordings are name_0, name_1, ..., name_10: order by the number, not the text.
+        return sorted(files, key=lambda f: [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", f.stem)])
 
     @property
     def message_count(self) -> int | None:
