@@ -101,6 +101,7 @@ def main() -> None:
         for comp in args.image_compression:
             for w in args.workers:
                 r = run(bags, root / "out.hdf5", w, comp)
+                r["workers"] = w
                 rows.append((f"{len(bags)} x {args.duration:.0f} s bags, --workers {w}, images {comp}", r))
         for d in args.memory_durations:
             bag = make_bag(root / f"demo_{d:.0f}s_mem", d, 100)
@@ -119,7 +120,7 @@ def main() -> None:
     print("| run | recorded s | wall s | x real time | ticks | peak RSS parent MB | peak RSS worker MB |")
     print("|---|---|---|---|---|---|---|")
     for label, r in rows:
-        child = f"{r['child_mb']:.0f}" if r["child_mb"] > 1 else "-"
+        child = f"{r['child_mb']:.0f}" if r.get("workers", 1) > 1 else "-"  # workers=1 converts in-process
         print(f"| {label} | {r['recorded_s']:.1f} | {r['wall_s']:.2f} | {r['recorded_s'] / r['wall_s']:.0f} | "
               f"{r['ticks']} | {r['self_mb']:.0f} | {child} |")
 
