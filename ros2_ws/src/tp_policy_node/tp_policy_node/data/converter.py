@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -249,12 +250,15 @@ class _BagConverter:
         self._mode_now: str | None = None
         self._marker_i = 0
         pending: dict[str, tuple[list, list]] = {t: ([], []) for t in self.handlers}
+        self._held: deque = deque()
+        self._last_log_s = -np.inf
         count = 0
         try:
             for m in self.bag.messages(self.handlers):
                 datas, logs = pending[m.topic]
                 datas.append(m.data)
                 logs.append(m.log_time_ns * 1e-9)
+                self._last_log_s = logs[-1]
                 count += 1
                 if count >= self.config.block_messages:
                     self._process(pending)
@@ -276,7 +280,17 @@ class _BagConverter:
                 datas.clear()
                 logs.clear()
         try:
-            for row in self.resampler.rows(flush=flush):
+            rule = self.config.episodes
+            if not (rule.mode_topic or rule.marker_topic):
+                for row in self.resampler.rows(flush=flush):
+                    self.assembler.feed(row, None, False)
+                return
+            # Episode events (mode changes, markers) are not resampler inputs: hold the rows until the bag has
+            # been read max_reorder_s past them, so every event stamped before a tick is known at that tick.
+            self._held.extend(self.resampler.rows(flush=flush))
+            horizon = np.inf if flush else self._last_log_s - self.config.max_reorder_s
+            while self._held and self._held[0].stamp_s <= horizon:
+                row = self._held.popleft()
                 mode, marker = self._episode_events(row.stamp_s)
                 self.assembler.feed(row, mode, marker)
         except cv.MessageError as exc:  # a frame that cannot be decoded (message names topic and time)
