@@ -36,11 +36,12 @@ t0 = time.perf_counter()
 config = ConverterConfig(image_compression=comp)
 s = convert_bags(bags, load_cell_spec("cell_sim"), out, config, workers=workers, progress=False)
 wall = time.perf_counter() - t0
-self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+self_kb, child_kb = me.ru_maxrss, kids.ru_maxrss
+cpu_s = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 print(json.dumps({"wall_s": wall, "recorded_s": s["totals"]["recorded_s"], "ticks": s["totals"]["ticks"],
                   "demos": s["totals"]["demos"], "failed": s["totals"]["failed"],
-                  "self_mb": self_kb / 1024, "child_mb": child_kb / 1024}))
+                  "self_mb": self_kb / 1024, "child_mb": child_kb / 1024, "cpu_s": cpu_s}))
 """
 
 
@@ -117,12 +118,13 @@ def main() -> None:
     print(f"bags: {args.bags} x {args.duration:.0f} s, {size_mb / max(args.bags, 1):.0f} MB each "
           "(2 cameras 320x240 rgb8 at 30 FPS, joints at 500 Hz)")
     print()
-    print("| run | recorded s | wall s | x real time | ticks | peak RSS parent MB | peak RSS worker MB |")
-    print("|---|---|---|---|---|---|---|")
+    print("| run | recorded s | wall s | x real time | CPU s (all processes, incl. imports) | ticks | "
+          "peak RSS parent MB | peak RSS worker MB |")
+    print("|---|---|---|---|---|---|---|---|")
     for label, r in rows:
         child = f"{r['child_mb']:.0f}" if r.get("workers", 1) > 1 else "-"  # workers=1 converts in-process
         print(f"| {label} | {r['recorded_s']:.1f} | {r['wall_s']:.2f} | {r['recorded_s'] / r['wall_s']:.0f} | "
-              f"{r['ticks']} | {r['self_mb']:.0f} | {child} |")
+              f"{r['cpu_s']:.2f} | {r['ticks']} | {r['self_mb']:.0f} | {child} |")
 
 
 if __name__ == "__main__":
