@@ -136,7 +136,9 @@ def test_driver_never_blocks_the_loop_and_tracks_the_hand():
             driver.state()
             worst = max(worst, time.perf_counter() - t0)
             time.sleep(0.002)
-        assert worst < 0.001, f"the loop waited {worst * 1e3:.2f} ms on the hand"
+        # One exchange takes ~15 ms on the line; the loop's calls must not wait for it (a shared, busy
+        # machine can still preempt a call for a few ms).
+        assert worst < 0.005, f"the loop waited {worst * 1e3:.2f} ms on the hand"
         st = driver.state()
         assert st is not None and driver.status().exchanges > 10
         assert time.time() - st.stamp_s < 0.1
@@ -151,7 +153,7 @@ def test_driver_never_blocks_the_loop_and_tracks_the_hand():
         stale = driver.state().stamp_s
         t0 = time.perf_counter()
         driver.command_velocity(HandCommandData(0.0, 0.0, 0.0))
-        assert time.perf_counter() - t0 < 0.001
+        assert time.perf_counter() - t0 < 0.005
         time.sleep(0.1)
         assert driver.state().stamp_s == stale
     finally:

@@ -69,6 +69,7 @@ class BridgeStatus:
     reason: str
     cycles: int
     leader_linked: bool
+    follower_fresh: bool  # fresh follower state within arbitration.follower_timeout_s
     leader_engaged: bool
     link_losses: int
     coupling_phase: str
@@ -214,6 +215,7 @@ class BridgeCore:
                 reason=self.arbitrator.reason,
                 cycles=self.cycles,
                 leader_linked=self.leader_link.linked,
+                follower_fresh=self.follower_link.linked,
                 leader_engaged=self._leader_engaged,
                 link_losses=self.leader_link.losses,
                 coupling_phase=self.coupling.phase,
