@@ -173,3 +173,18 @@ def test_layout_is_random_in_the_region_and_deterministic(sim_config, sim_spec):
         assert sc.tree_x_m[0] <= lay.tree_xy_m[0] <= sc.tree_x_m[1]
     a.reset(12)
     assert a.layout != b.layout and a.layout == SimCell(sim_config, sim_spec, seed=12).layout
+
+
+def test_sim_config_yaml_round_trip_and_key_errors(tmp_path, sim_config):
+    from tp_wam_bridge.config_io import ConfigError, save_yaml
+    from tp_wam_bridge.sim.config import load_sim_config
+
+    path = tmp_path / "sim.yaml"
+    save_yaml(sim_config, path)
+    assert load_sim_config(path) == sim_config
+    path.write_text(path.read_text().replace("mug_x_m:", "mug_xx_m:"))
+    with pytest.raises(ConfigError, match=r"scene\.mug_xx_m: unknown key"):
+        load_sim_config(path)
+    path.write_text("hand:\n  contact_angle_rad: 3.5\n")
+    with pytest.raises(ConfigError, match=r"hand\.contact_angle_rad: must lie inside finger_range_rad"):
+        load_sim_config(path)
