@@ -1,0 +1,100 @@
+"""One per-dimension normalizer (standardization) shared by x0 and x1, with a floored spread.
+
+State and action share one representation, so x0 and x1 share ONE normalizer fitted on the training states
+(method.md). Each dimension's spread is max(std, range_fraction * (max - min), min_spread): a nearly constant
+dimension (a gripper that rarely moves) would otherwise blow up to huge normalized values and make the temporal
+coupling look worse than pure noise. The same class (fitted separately) normalizes low-dim conditioning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class NormalizerConfig:
+    min_spread: float = 1e-3  # absolute floor, in the dimension's units
+    range_fraction: float = 0.2  # floor relative to the dimension's range: normalized values stay within +-1/this
+
+    def validate(self) -> None:
+        if not self.min_spread > 0:
+            raise ValueError(f"min_spread must be > 0, got {self.min_spread}")
+        if not 0 <= self.range_fraction <= 1:
+            raise ValueError(f"range_fraction must be in [0, 1], got {self.range_fraction}")
+
+
+class Normalizer:
+    """x_norm = (x - mean) / spread per dimension; works on numpy arrays and torch tensors (last axis = D)."""
+
+    def __init__(self, mean, spread, names=None):
+        self.mean = np.asarray(mean, dtype=np.float64).reshape(-1)
+        self.spread = np.asarray(spread, dtype=np.float64).reshape(-1)
+        if self.mean.shape != self.spread.shape:
+            raise ValueError(f"normalizer mean {self.mean.shape} and spread {self.spread.shape} differ")
+        if not (np.all(np.isfinite(self.mean)) and np.all(np.isfinite(self.spread)) and np.all(self.spread > 0)):
+            raise ValueError("normalizer mean/spread must be finite and spread > 0")
+        self.names = tuple(names) if names is not None else tuple(str(i) for i in range(self.dim))
+        if len(self.names) != self.dim:
+            raise ValueError(f"normalizer has {self.dim} dims but {len(self.names)} names")
+
+    @property
+    def dim(self) -> int:
+        return int(self.mean.size)
+
+    @classmethod
+    def fit(cls, data: np.ndarray, config: NormalizerConfig | None = None, names=None) -> "Normalizer":
+        """Fit on rows of `data` (N, D)."""
+        config = config or NormalizerConfig()
+        data = np.asarray(data, dtype=np.float64)
+        if data.ndim != 2:
+            raise ValueError(f"normalizer fit needs (N, D) data, got {data.shape}")
+        if data.shape[1] == 0:
+            return cls(np.zeros(0), np.ones(0), names)
+        if data.shape[0] == 0:
+            raise ValueError("normalizer fit needs at least one row")
+        if not np.all(np.isfinite(data)):
+            raise ValueError("normalizer fit data holds NaN or Inf")
+        std = data.std(axis=0)
+        span = data.max(axis=0) - data.min(axis=0)
+        spread = np.maximum(np.maximum(std, config.range_fraction * span), config.min_spread)
+        return cls(data.mean(axis=0), spread, names)
+
+    def _check(self, x) -> None:
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"normalizer expects {self.dim} features in the last axis, got shape {tuple(x.shape)}")
+
+    def normalize(self, x):
+        self._check(x)
+        if isinstance(x, torch.Tensor):
+            m, s = (torch.as_tensor(a, dtype=x.dtype, device=x.device) for a in (self.mean, self.spread))
+            return (x - m) / s
+        return (np.asarray(x, dtype=np.float64) - self.mean) / self.spread
+
+    def unnormalize(self, x):
+        self._check(x)
+        if isinstance(x, torch.Tensor):
+            m, s = (torch.as_tensor(a, dtype=x.dtype, device=x.device) for a in (self.mean, self.spread))
+            return x * s + m
+        return np.asarray(x, dtype=np.float64) * self.spread + self.mean
+
+    def to_dict(self) -> dict:
+        # Python floats print their shortest round-tripping repr, so JSON preserves the float64 values exactly.
+        return {"names": list(self.names), "mean": self.mean.tolist(), "spread": self.spread.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Normalizer":
+        try:
+            return cls(data["mean"], data["spread"], data.get("names"))
+        except KeyError as exc:
+            raise ValueError(f"normalizer record lacks {exc.args[0]!r}") from None
+
+    def __eq__(self, other) -> bool:
+        return (
+            isinstance(other, Normalizer)
+            and np.array_equal(self.mean, other.mean)
+            and np.array_equal(self.spread, other.spread)
+            and self.names == other.names
+        )

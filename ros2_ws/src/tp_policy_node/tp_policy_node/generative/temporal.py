@@ -1,0 +1,174 @@
+"""Temporal Policy: the stochastic interpolant from the state history x0 to the target chunk x1 (paper Sec. III).
+
+Every equation of the paper used here is one function below, named after what it computes:
+- `interpolant`          x_lam = (1 - lam) x0 + lam x1 + eps (1 - lam) sqrt(lam) z          (Eq. 1, Alg. 1 l.5)
+- `drift_target`         u = (x1 - x0) - eps sqrt(lam) z                                   (Eq. 3, Alg. 1 l.6)
+- `gamma`                gamma_lam = eps (1 - lam)                                         (Sec. III-C)
+- `score_from_drift`     grad log p = (lam b - (x - x0)) / (eps^2 lam (1 - lam))           (Eq. 5)
+- `modified_drift`       b~ = b + (g^2 - gamma^2) / 2 * score                             (Eq. 6)
+- `modified_drift_scaled` Eq. 6 for g = s * gamma with the score's 1 / (eps^2 (1 - lam)) cancelled:
+                         b~ = b + (s^2 - 1) (1 - lam) / (2 lam) * (lam b - (x - x0)), and b~ = b at lam = 0.
+The samplers use only the last form: it never divides by (1 - lam) (so lam = 1 is safe, Heun evaluates there)
+and takes the limit along the path at lam = 0 (b, NOT b / 2: method.md explains why b / 2 is a bug).
+Sampling is Alg. 2 on the grid lam_k = k / N, k = 0..N: Euler for g = 0, Euler-Maruyama for g > 0 returning
+the last mean (no noise on the final step), Heun as a second-order ODE option (beyond the paper).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from tp_policy_node.generative.base import (
+    Field,
+    GenerativeMethod,
+    SampleResult,
+    TrainingExample,
+    lambda_grid,
+    randn,
+)
+
+SOURCES = ("history", "velocity_projected")
+
+
+def interpolant(x0: torch.Tensor, x1: torch.Tensor, lam: torch.Tensor, z: torch.Tensor, eps: float) -> torch.Tensor:
+    """Eq. 1 with w_lam = sqrt(lam) z (Alg. 1 line 5): x_lam = (1 - lam) x0 + lam x1 + eps (1 - lam) sqrt(lam) z."""
+    lam = _bcast(lam, x0)
+    return (1 - lam) * x0 + lam * x1 + eps * (1 - lam) * lam.sqrt() * z
+
+
+def drift_target(x0: torch.Tensor, x1: torch.Tensor, lam: torch.Tensor, z: torch.Tensor, eps: float) -> torch.Tensor:
+    """The regression target of Eq. 3 (Alg. 1 line 6): u = (x1 - x0) - eps sqrt(lam) z."""
+    return (x1 - x0) - eps * _bcast(lam, x0).sqrt() * z
+
+
+def gamma(lam: float | torch.Tensor, eps: float):
+    """The interpolant's noise coefficient gamma_lam = eps (1 - lam)."""
+    return eps * (1 - lam)
+
+
+def score_from_drift(b: torch.Tensor, x: torch.Tensor, x0: torch.Tensor, lam: float, eps: float) -> torch.Tensor:
+    """Eq. 5: grad_x log p_lam(x | x0) = (lam b - (x - x0)) / (eps^2 lam (1 - lam)); defined for 0 < lam < 1."""
+    if not 0.0 < lam < 1.0 or eps <= 0:
+        raise ValueError(f"the score is defined for 0 < lam < 1 and eps > 0 (got lam = {lam}, eps = {eps})")
+    return (lam * b - (x - x0)) / (eps**2 * lam * (1 - lam))
+
+
+def modified_drift(
+    b: torch.Tensor, x: torch.Tensor, x0: torch.Tensor, lam: float, eps: float, g: float
+) -> torch.Tensor:
+    """Eq. 6 for any diffusion coefficient g: b~ = b + (g^2 - gamma^2) / 2 * score (0 < lam < 1)."""
+    return b + (g**2 - gamma(lam, eps) ** 2) / 2 * score_from_drift(b, x, x0, lam, eps)
+
+
+def modified_drift_scaled(b: torch.Tensor, x: torch.Tensor, x0: torch.Tensor, lam: float, s: float) -> torch.Tensor:
+    """Eq. 6 for g = s * gamma, in closed form: b + (s^2 - 1) (1 - lam) / (2 lam) (lam b - (x - x0)).
+
+    (g^2 - gamma^2) / 2 * score = (s^2 - 1) eps^2 (1 - lam)^2 / 2 * (lam b - (x - x0)) / (eps^2 lam (1 - lam)):
+    eps and one (1 - lam) cancel, so nothing is divided by (1 - lam) and lam = 1 gives b exactly. At lam = 0
+    the path leaves x0 with x - x0 = lam b + o(lam), so the correction vanishes and b~ = b (method.md).
+    s = 0 is the probability-flow ODE, s = 1 (g = gamma) leaves b unchanged.
+    """
+    if lam <= 0.0 or s == 1.0:
+        return b
+    return b + ((s * s - 1.0) * (1.0 - lam) / (2.0 * lam)) * (lam * b - (x - x0))
+
+
+def velocity_projected_source(history: torch.Tensor, shift_steps: int) -> torch.Tensor:
+    """Beyond the paper (its future work): shift the history window forward by `shift_steps` at the current
+    velocity (last difference), so the flow starts closer to x1. history: (B, H, D)."""
+    if history.shape[1] < 2:
+        return history
+    velocity = history[:, -1:] - history[:, -2:-1]
+    return history + shift_steps * velocity
+
+
+class TemporalInterpolant(GenerativeMethod):
+    """Temporal Policy's generative method. eps: the training noise scale (paper's epsilon)."""
+
+    name = "temporal"
+    uses_history_source = True
+    samplers = ("ode", "sde", "heun")
+    default_sampler = "ode"
+    default_nfe = 10
+
+    def __init__(self, eps: float = 1.0, source: str = "history", shift_steps: int = 0):
+        if not eps >= 0 or not math.isfinite(eps):
+            raise ValueError(f"temporal: eps must be a finite number >= 0, got {eps}")
+        if source not in SOURCES:
+            raise ValueError(f"temporal: unknown source {source!r} (choose from {', '.join(SOURCES)})")
+        self.eps = float(eps)
+        self.source_kind = source
+        self.shift_steps = int(shift_steps)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "eps": self.eps, "source": self.source_kind, "shift_steps": self.shift_steps}
+
+    def source(self, history: torch.Tensor) -> torch.Tensor:
+        """The generative source x0 made from the normalized state history (B, H, D)."""
+        if self.source_kind == "velocity_projected":
+            return velocity_projected_source(history, self.shift_steps)
+        return history
+
+    # ------------------------------------------------------------------ training
+    def draw_training_noise(self, batch: int, shape: tuple[int, int], generator: torch.Generator) -> dict:
+        return {"lam": torch.rand(batch, generator=generator), "z": torch.randn((batch, *shape), generator=generator)}
+
+    def training_example(self, x0: torch.Tensor, x1: torch.Tensor, noise: dict) -> TrainingExample:
+        lam = noise["lam"].to(x0)
+        z = noise["z"].to(x0)
+        return TrainingExample(
+            sample=interpolant(x0, x1, lam, z, self.eps), time=lam, target=drift_target(x0, x1, lam, z, self.eps)
+        )
+
+    # ------------------------------------------------------------------ inference
+    def sample(
+        self,
+        field: Field,
+        x0: torch.Tensor,
+        nfe: int | None = None,
+        sampler: str | None = None,
+        noise_scale: float | None = None,
+        generator: torch.Generator | None = None,
+        return_trajectory: bool = False,
+    ) -> SampleResult:
+        sampler = self.check_sampler(sampler)
+        nfe = self.check_nfe(self.default_nfe if nfe is None else nfe)
+        if sampler == "ode":
+            s = 0.0
+        elif sampler == "sde":
+            s = 1.0 if noise_scale is None else float(noise_scale)
+        else:
+            s = 0.0 if noise_scale is None else float(noise_scale)
+            if s != 0.0:
+                raise ValueError("temporal: the Heun sampler integrates the ODE only; use sampler 'sde' for noise")
+        if not s >= 0 or not math.isfinite(s):
+            raise ValueError(f"temporal: noise_scale must be a finite number >= 0, got {noise_scale}")
+        x = x0.clone()
+        traj = [x] if return_trajectory else None
+        if sampler == "heun":
+            heun_steps, euler_tail = divmod(nfe, 2)
+            steps = heun_steps + euler_tail
+        else:
+            steps = nfe
+        grid = lambda_grid(steps)
+        for k in range(steps):
+            lam, lam_next = grid[k], grid[k + 1]
+            dlam = lam_next - lam
+            drift = modified_drift_scaled(field(x, lam), x, x0, lam, s)
+            x_next = x + drift * dlam
+            if sampler == "heun" and k < heun_steps:
+                drift_next = modified_drift_scaled(field(x_next, lam_next), x_next, x0, lam_next, s)
+                x_next = x + 0.5 * (drift + drift_next) * dlam
+            if s > 0.0 and self.eps > 0.0 and k < steps - 1:
+                x_next = x_next + s * gamma(lam, self.eps) * math.sqrt(dlam) * randn(x.shape, generator, x)
+            x = x_next
+            if traj is not None:
+                traj.append(x)
+        return SampleResult(sample=x, trajectory=traj, nfe=nfe, sampler=sampler)
+
+
+def _bcast(lam: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    lam = torch.as_tensor(lam, dtype=like.dtype, device=like.device)
+    return lam.reshape(lam.shape + (1,) * (like.ndim - lam.ndim))

@@ -1,0 +1,100 @@
+"""The observation encoder: one ResNet-18 (GroupNorm, spatial softmax) per camera + low-dim features.
+
+Input per step: images {camera: (B, To, h, w, 3) uint8} at the encoder's input size (the dataset and the policy
+resize with the same function, policy/processing.py), the low-dim window (B, To, L) normalized, and optionally
+the last S normalized states (B, S, D) for baselines that condition on the history. Output: one flat
+conditioning vector c = concat over the To frames of [camera features..., low-dim] (+ states), as Diffusion
+Policy flattens its observation features over time. Random crop in training (offsets drawn by the trainer, so
+DDP ranks and resumed runs crop alike), centre crop at inference.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from tp_policy_node.models.resnet import ResNetImageEncoder
+
+
+class ObservationEncoder(nn.Module):
+    def __init__(
+        self,
+        cameras: Sequence[str],
+        image_hw: dict[str, tuple[int, int]],
+        crop_hw: tuple[int, int] | None,
+        obs_window: int,
+        low_dim: int,
+        state_cond_dim: int = 0,
+        width: int = 64,
+        stages: int = 4,
+        num_keypoints: int = 32,
+        feature_dim: int = 64,
+    ):
+        super().__init__()
+        self.cameras = tuple(cameras)
+        self.image_hw = {cam: tuple(image_hw[cam]) for cam in self.cameras}
+        self.crop_hw = {cam: tuple(crop_hw) if crop_hw else self.image_hw[cam] for cam in self.cameras}
+        for cam in self.cameras:
+            (h, w), (ch, cw) = self.image_hw[cam], self.crop_hw[cam]
+            if ch > h or cw > w:
+                raise ValueError(f"encoder crop {ch}x{cw} is larger than camera {cam!r}'s input images {h}x{w}")
+        self.obs_window = obs_window
+        self.low_dim = low_dim
+        self.state_cond_dim = state_cond_dim
+        self.image_encoders = nn.ModuleDict(
+            {cam: ResNetImageEncoder(width, stages, num_keypoints, feature_dim) for cam in self.cameras}
+        )
+        self.feature_dim = feature_dim
+        self.out_dim = obs_window * (len(self.cameras) * feature_dim + low_dim) + state_cond_dim
+
+    def crop_range(self, cam: str) -> tuple[int, int]:
+        """Largest valid crop offset (rows, cols) of a camera."""
+        (h, w), (ch, cw) = self.image_hw[cam], self.crop_hw[cam]
+        return h - ch, w - cw
+
+    def _crop(self, cam: str, frames: torch.Tensor, offsets: torch.Tensor | None) -> torch.Tensor:
+        """frames (B, To, 3, h, w) -> (B, To, 3, ch, cw); offsets (B, 2) or None for the centre crop."""
+        ch, cw = self.crop_hw[cam]
+        h, w = frames.shape[-2:]
+        if offsets is None:
+            top, left = (h - ch) // 2, (w - cw) // 2
+            return frames[..., top : top + ch, left : left + cw]
+        rows = [frames[b, :, :, int(y) : int(y) + ch, int(x) : int(x) + cw] for b, (y, x) in enumerate(offsets)]
+        return torch.stack(rows)
+
+    def forward(
+        self,
+        images: dict[str, torch.Tensor],
+        low_dim: torch.Tensor | None,
+        state_cond: torch.Tensor | None = None,
+        crop_offsets: torch.Tensor | None = None,
+    ) -> torch.Tensor | None:
+        """-> (B, out_dim), or None when there is nothing to condition on."""
+        if self.out_dim == 0:
+            return None
+        parts = []
+        batch = None
+        for i, cam in enumerate(self.cameras):
+            if cam not in images:
+                raise ValueError(f"observation encoder: camera {cam!r} missing (got {sorted(images)})")
+            frames = images[cam]
+            batch, steps = frames.shape[:2]
+            if tuple(frames.shape[2:4]) != self.image_hw[cam]:
+                raise ValueError(
+                    f"camera {cam!r}: encoder expects {self.image_hw[cam]} images, got {tuple(frames.shape)}"
+                )
+            x = frames.permute(0, 1, 4, 2, 3).float() / 255.0
+            x = self._crop(cam, x, None if crop_offsets is None else crop_offsets[:, i])
+            feat = self.image_encoders[cam](x.reshape(batch * steps, *x.shape[2:]))
+            parts.append(feat.reshape(batch, steps, -1))
+        if self.low_dim:
+            parts.append(low_dim)
+            batch = low_dim.shape[0]
+        cond = []
+        if parts:
+            cond.append(torch.cat(parts, dim=-1).reshape(batch, -1))
+        if self.state_cond_dim:
+            cond.append(state_cond.reshape(state_cond.shape[0], -1))
+        return torch.cat(cond, dim=-1)

@@ -1,0 +1,1 @@
+"""The policy: config dataclass, model, pre/post-processing and the inference object (LeRobot's split)."""

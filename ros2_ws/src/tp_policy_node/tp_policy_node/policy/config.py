@@ -1,0 +1,127 @@
+"""Policy configuration (frozen dataclasses, YAML via config_io) and the three presets.
+
+Presets (parameter counts printed by tools/train.py and tools/bench_policy.py):
+- `cpu`   : small U-Net (64/128/256) and a narrow ResNet-18-shaped encoder (width 16) on images resized to
+            48x48 and cropped to 44x44: trains a usable policy in minutes on 2 CPU cores.
+- `paper` : the paper's ~17M-parameter U-Net (down_dims 256/512, kernel 5, time embedding 128 -> 16.9M with two
+            cameras) with a full-width ResNet-18 per camera at 96x96, crop 84x84.
+- `dp`    : Diffusion Policy's default U-Net (down_dims 512/1024/2048, kernel 5, time embedding 128 -> 255M),
+            the size of the paper's DP and CFM baselines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+from tp_wam_bridge.config_io import ConfigError, from_dict, to_dict
+
+MethodName = Literal["temporal", "cfm", "ddpm"]
+PRESETS = ("cpu", "paper", "dp")
+
+
+@dataclass(frozen=True)
+class MethodConfig:
+    name: MethodName = "temporal"
+    eps: float = 1.0  # Temporal Policy's training noise scale epsilon (the paper does not state it)
+    source: Literal["history", "velocity_projected"] = "history"  # velocity_projected: beyond the paper
+    ddpm_train_steps: int = 100
+    ddpm_clip_sample: float | None = None
+
+    def validate(self) -> None:
+        if self.eps < 0:
+            raise ConfigError("eps", f"must be >= 0, got {self.eps}")
+        if self.ddpm_train_steps < 1:
+            raise ConfigError("ddpm_train_steps", f"must be >= 1, got {self.ddpm_train_steps}")
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    down_dims: tuple[int, ...] = (256, 512)
+    kernel_size: int = 5
+    n_groups: int = 8
+    time_embed_dim: int = 128
+    time_scale: float = 1000.0  # lambda is multiplied by this before the sinusoidal embedding
+
+    def validate(self) -> None:
+        if not self.down_dims:
+            raise ConfigError("down_dims", "name at least one level")
+        for d in self.down_dims:
+            if d % self.n_groups:
+                raise ConfigError("down_dims", f"{d} is not a multiple of n_groups = {self.n_groups}")
+        if self.kernel_size % 2 == 0:
+            raise ConfigError("kernel_size", f"must be odd, got {self.kernel_size}")
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    width: int = 64  # ResNet-18 base width (64 = the real ResNet-18)
+    stages: int = 4
+    num_keypoints: int = 32
+    feature_dim: int = 64  # per camera and frame
+    resize: tuple[int, int] | None = None  # (h, w) the policy images are resized to first; None = as stored
+    crop: tuple[int, int] | None = (84, 84)  # (h, w) random crop in training, centre crop at inference; None = none
+
+    def validate(self) -> None:
+        if self.width < 1 or not 1 <= self.stages <= 4:
+            raise ConfigError("width", f"width must be >= 1 and stages 1..4, got {self.width}, {self.stages}")
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    nfe: int | None = None  # None: the method's default (10 for temporal/cfm, 100 for ddpm)
+    sampler: str | None = None  # temporal: ode | sde | heun; cfm: ode | heun; ddpm: ddpm | ddim
+    noise_scale: float | None = None  # temporal sde: g = noise_scale * gamma (default 1)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    method: MethodConfig = field(default_factory=MethodConfig)
+    unet: UNetConfig = field(default_factory=UNetConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    # How many of the newest normalized states enter the conditioning vector. None: 0 for temporal (it sees the
+    # history as its source x0), the observation window for the baselines (as Diffusion Policy conditions on them).
+    state_cond_steps: int | None = None
+    execute_steps: int | None = None  # K; None: the windows' execute value
+
+    def resolved_state_cond_steps(self, obs_window: int) -> int:
+        if self.state_cond_steps is not None:
+            return self.state_cond_steps
+        return 0 if self.method.name == "temporal" else obs_window
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str | None = None) -> "PolicyConfig":
+        return from_dict(cls, data, source=source)
+
+
+def preset(name: str, method: str = "temporal") -> PolicyConfig:
+    """The named preset for a method."""
+    method_cfg = MethodConfig(name=method)  # type: ignore[arg-type]
+    if name == "cpu":
+        return PolicyConfig(
+            method=method_cfg,
+            unet=UNetConfig(down_dims=(64, 128, 256), kernel_size=5, time_embed_dim=64),
+            encoder=EncoderConfig(width=16, stages=4, num_keypoints=32, feature_dim=64, resize=(48, 48), crop=(44, 44)),
+        )
+    if name == "paper":
+        return PolicyConfig(
+            method=method_cfg,
+            unet=UNetConfig(down_dims=(256, 512), kernel_size=5, time_embed_dim=128),
+            encoder=EncoderConfig(width=64, crop=(84, 84)),
+        )
+    if name == "dp":
+        return PolicyConfig(
+            method=method_cfg,
+            unet=UNetConfig(down_dims=(512, 1024, 2048), kernel_size=5, time_embed_dim=128),
+            encoder=EncoderConfig(width=64, crop=(84, 84)),
+        )
+    raise ConfigError("preset", f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
+
+
+def replace(config, **changes):
+    return dataclasses.replace(config, **changes)

@@ -1,0 +1,211 @@
+"""The inference object used by the policy node and closed-loop evaluation.
+
+```python
+policy = Policy.from_checkpoint(ckpt_dir, device="cpu")   # refuses pickles and mismatching specs
+out = policy.act(obs)                                       # PolicyOutput: positions (H, D) float64, latency_s
+chunk = policy.to_chunk(obs, out, sequence)                 # -> tp_wam_bridge.msgs.convert.ChunkData
+```
+One `act` = check the observation (shapes, NaN/Inf: ValueError naming what is wrong), normalize, run the
+encoder once, integrate the method with the hoisted field (FiLM time terms cached per lambda across calls),
+un-normalize. The wall time of every call is recorded (`latency_summary`).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tp_policy_node.checkpoint import (
+    CheckpointError,
+    load_state_strict,
+    read_policy_meta,
+    read_tensors,
+    resolve_checkpoint_dir,
+)
+from tp_policy_node.data.layout import DataLayout
+from tp_policy_node.data.normalizer import Normalizer
+from tp_policy_node.data.observation import Observation
+from tp_policy_node.policy.config import PolicyConfig
+from tp_policy_node.policy.model import PolicyModel
+from tp_policy_node.policy.processing import chunk_positions, observation_batch
+from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.config_io import ConfigError, from_dict
+from tp_wam_bridge.msgs.convert import ChunkData
+
+
+@dataclass
+class PolicyOutput:
+    positions: np.ndarray  # (H, D) float64, un-normalized: the whole chunk x1 = s[t-o+1 .. t+d]
+    stamp_s: float  # the observation's tick time
+    latency_s: float  # wall time of the whole act() call
+    encode_s: float  # of which: preprocessing + observation encoder
+    nfe: int
+    sampler: str
+    noise_scale: float | None
+    trajectory: list[np.ndarray] | None = None  # normalized integration trajectory x_0..x_N, (H, D) each
+
+
+class Policy:
+    def __init__(
+        self,
+        model: PolicyModel,
+        state_norm: Normalizer,
+        low_dim_norm: Normalizer,
+        spec: CellSpec | None = None,
+        meta: dict | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.config: PolicyConfig = model.config
+        self.layout: DataLayout = model.layout
+        self.state_norm = state_norm
+        self.low_dim_norm = low_dim_norm
+        self._spec = spec
+        self.meta = meta or {}
+        self._time_cache: dict = {}
+        self.latencies_s: deque[float] = deque(maxlen=10_000)
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_checkpoint(
+        cls,
+        ckpt_dir: str | os.PathLike,
+        device: str | torch.device = "cpu",
+        expected_spec: CellSpec | None = None,
+        expected_layout: DataLayout | None = None,
+    ) -> "Policy":
+        """Load a checkpoint directory (or a run directory: its latest checkpoint). Never unpickles.
+
+        expected_spec / expected_layout: the cell or data the policy will run on; any difference in what the
+        policy depends on (state columns, cameras and their sizes, low-dim keys, rate, windows) is refused with
+        a CheckpointError naming it.
+        """
+        path = resolve_checkpoint_dir(ckpt_dir)
+        meta = read_policy_meta(path)
+        where = str(path / "policy.json")
+        try:
+            config = PolicyConfig.from_dict(meta["policy_config"], source=f"{where}:policy_config")
+            layout = from_dict(DataLayout, meta["layout"], source=f"{where}:layout")
+            spec = CellSpec.from_dict(meta["cell_spec"], source=f"{where}:cell_spec") if meta.get("cell_spec") else None
+        except ConfigError as exc:
+            raise CheckpointError(f"{path}: invalid record: {exc}") from None
+        if expected_spec is not None:
+            if spec is None:
+                problems = DataLayout.from_spec(expected_spec).mismatch(layout)
+            else:
+                problems = expected_spec.mismatch(spec)
+            if problems:
+                raise CheckpointError(
+                    f"{path}: checkpoint does not match cell spec {expected_spec.name!r}: " + "; ".join(problems)
+                )
+        if expected_layout is not None:
+            problems = expected_layout.mismatch(layout)
+            if problems:
+                raise CheckpointError(f"{path}: checkpoint does not match the data: " + "; ".join(problems))
+        norms = meta["normalizers"]
+        state_norm = Normalizer.from_dict(norms["state"])
+        low_norm = Normalizer.from_dict(norms["low_dim"])
+        if state_norm.dim != layout.state_dim or low_norm.dim != layout.low_dim_dim:
+            raise CheckpointError(
+                f"{path}: normalizers ({state_norm.dim}, {low_norm.dim} dims) do not fit the layout "
+                f"({layout.state_dim} state, {layout.low_dim_dim} low-dim)"
+            )
+        model = PolicyModel(config, layout)
+        load_state_strict(model, read_tensors(path / meta["weights"]["file"]), str(path))
+        return cls(model, state_norm, low_norm, spec=spec, meta=meta, device=device)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def spec(self) -> CellSpec | None:
+        """The checkpoint's cell spec (None for a policy trained on a Robomimic file)."""
+        return self._spec
+
+    @property
+    def method(self) -> str:
+        return self.model.method.name
+
+    @property
+    def execute_steps(self) -> int:
+        return self.config.execute_steps or self.layout.windows.execute
+
+    def execution_rows(self) -> slice:
+        """Rows of `PolicyOutput.positions` a receding-horizon controller executes: x1[o .. o+K-1]."""
+        o = self.layout.windows.overlap
+        return slice(o, o + self.execute_steps)
+
+    # ------------------------------------------------------------------ inference
+    def act(
+        self,
+        obs: Observation,
+        nfe: int | None = None,
+        sampler: str | None = None,
+        noise_scale: float | None = None,
+        generator: torch.Generator | int | None = None,
+        return_trajectory: bool = False,
+    ) -> PolicyOutput:
+        """One policy step: observation window in, un-normalized chunk (H, D) out."""
+        start = time.perf_counter()
+        inf = self.config.inference
+        nfe = nfe if nfe is not None else inf.nfe
+        sampler = sampler if sampler is not None else inf.sampler
+        noise_scale = noise_scale if noise_scale is not None else inf.noise_scale
+        if isinstance(generator, int):
+            generator = torch.Generator().manual_seed(generator)
+        batch = observation_batch(
+            obs, self.layout, self.state_norm, self.low_dim_norm, self.config.encoder, self.device
+        )
+        with torch.inference_mode():
+            x0 = self.model.source(batch)
+            cond = self.model.encode(batch)
+            encoded = time.perf_counter()
+            field = self.model.make_field(x0, cond, self._time_cache)
+            result = self.model.method.sample(field, x0, nfe, sampler, noise_scale, generator, return_trajectory)
+        positions = chunk_positions(result.sample[0], self.state_norm)
+        if not np.all(np.isfinite(positions)):
+            raise RuntimeError(f"policy produced a non-finite chunk at t={obs.stamp_s:.3f} s; refusing to return it")
+        latency = time.perf_counter() - start
+        self.latencies_s.append(latency)
+        traj = None
+        if result.trajectory is not None:
+            traj = [x[0].to("cpu", torch.float64).numpy() for x in result.trajectory]
+        return PolicyOutput(
+            positions=positions,
+            stamp_s=float(obs.stamp_s),
+            latency_s=latency,
+            encode_s=encoded - start,
+            nfe=result.nfe,
+            sampler=result.sampler,
+            noise_scale=noise_scale,
+            trajectory=traj,
+        )
+
+    def to_chunk(self, obs: Observation, out: PolicyOutput, sequence: int) -> ChunkData:
+        """The chunk message payload: rows for t-o+1 .. t+d, the first future row at index o."""
+        return ChunkData(
+            stamp_s=float(obs.stamp_s),
+            joint_names=tuple(self.layout.state_names),
+            positions=np.asarray(out.positions, dtype=np.float64),
+            step_period_s=self.layout.period_s,
+            first_future_index=self.layout.windows.overlap,
+            execute_steps=self.execute_steps,
+            sequence=int(sequence),
+            inference_latency_s=float(out.latency_s),
+        )
+
+    def latency_summary(self) -> dict:
+        """Median / p95 / max of the recorded act() wall times [ms]."""
+        if not self.latencies_s:
+            return {"count": 0}
+        ms = np.asarray(self.latencies_s) * 1e3
+        return {
+            "count": int(ms.size),
+            "median_ms": float(np.median(ms)),
+            "p95_ms": float(np.percentile(ms, 95)),
+            "max_ms": float(ms.max()),
+        }

@@ -1,0 +1,82 @@
+"""Pre- and post-processing between raw arrays and the network's tensors (LeRobot's processor split).
+
+The same functions serve training (data/sequence_dataset.py) and inference (policy/policy.py), so the network
+sees identically prepared inputs in both: states normalized by the shared state normalizer, low-dim
+conditioning by its own normalizer, images resized with OpenCV's area interpolation to the encoder's input size
+and kept uint8 until the encoder.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from tp_policy_node.data.images import resize_frames
+from tp_policy_node.data.layout import DataLayout
+from tp_policy_node.data.normalizer import Normalizer
+from tp_policy_node.data.observation import Observation
+from tp_policy_node.policy.config import EncoderConfig
+
+
+def encoder_image_size(layout: DataLayout, encoder: EncoderConfig) -> dict[str, tuple[int, int]]:
+    """The (h, w) each camera's frames have when they reach the encoder."""
+    return {c.name: tuple(encoder.resize) if encoder.resize else (c.height, c.width) for c in layout.cameras}
+
+
+def check_observation(obs: Observation, layout: DataLayout) -> None:
+    """Refuse an observation that does not fit the policy, naming what is wrong (NaN/Inf included)."""
+    w = layout.windows
+    where = f"observation at t={obs.stamp_s:.3f} s"
+    sh = np.shape(obs.state_history)
+    if sh != (w.horizon, layout.state_dim):
+        raise ValueError(
+            f"{where}: state_history has shape {sh}, the policy needs (H, D) = ({w.horizon}, {layout.state_dim}) "
+            f"for state columns {list(layout.state_names)}"
+        )
+    ld = np.shape(obs.low_dim)
+    if layout.low_dim_dim and ld != (w.obs_window, layout.low_dim_dim):
+        raise ValueError(
+            f"{where}: low_dim has shape {ld}, the policy needs (To, L) = ({w.obs_window}, {layout.low_dim_dim})"
+        )
+    for cam in layout.cameras:
+        if cam.name not in obs.images:
+            raise ValueError(f"{where}: camera {cam.name!r} is missing (got {sorted(obs.images)})")
+        img = np.asarray(obs.images[cam.name])
+        want = (w.obs_window, cam.height, cam.width, 3)
+        if img.shape != want or img.dtype != np.uint8:
+            raise ValueError(
+                f"{where}: camera {cam.name!r} images are {img.shape} {img.dtype}, the policy needs {want} uint8"
+            )
+    obs.check_finite()
+    if not np.isfinite(obs.stamp_s):
+        raise ValueError(f"observation stamp {obs.stamp_s} is not finite")
+
+
+def observation_batch(
+    obs: Observation,
+    layout: DataLayout,
+    state_norm: Normalizer,
+    low_dim_norm: Normalizer,
+    encoder: EncoderConfig,
+    device: torch.device | str = "cpu",
+) -> dict:
+    """One checked Observation -> a batch of one (the keys WindowDataset.batch produces, minus x1)."""
+    check_observation(obs, layout)
+    sizes = encoder_image_size(layout, encoder)
+    x0 = state_norm.normalize(np.asarray(obs.state_history, dtype=np.float64)).astype(np.float32)
+    batch = {"x0": torch.from_numpy(x0)[None].to(device)}
+    if layout.low_dim_dim:
+        low = low_dim_norm.normalize(np.asarray(obs.low_dim, dtype=np.float64)).astype(np.float32)
+        batch["low_dim"] = torch.from_numpy(low)[None].to(device)
+    else:
+        batch["low_dim"] = None
+    batch["images"] = {
+        cam.name: torch.from_numpy(resize_frames(obs.images[cam.name], sizes[cam.name]))[None].to(device)
+        for cam in layout.cameras
+    }
+    return batch
+
+
+def chunk_positions(x1_normalized: torch.Tensor, state_norm: Normalizer) -> np.ndarray:
+    """Network output (H, D) normalized -> joint-space chunk (H, D) float64 in the state's units."""
+    return state_norm.unnormalize(x1_normalized.detach().to("cpu", torch.float64).numpy())

@@ -1,0 +1,1 @@
+"""Training: config, the plain training loop, EMA, learning-rate schedule, DDP helpers, logs."""
