@@ -2,8 +2,8 @@
 
 The scheduler arithmetic follows diffusers' DDPMScheduler / DDIMScheduler as Diffusion Policy configures them
 (beta_schedule "squaredcos_cap_v2", variance "fixed_small", DDIM with eta = 0 and set_alpha_to_one), with
-"trailing" timestep spacing for fewer steps (see inference_timesteps), written out here so the formulas are visible and no extra dependency is needed. The network
-receives the integer step k as time k / num_train_steps in [0, 1).
+"trailing" timestep spacing for fewer steps (see inference_timesteps). Written out here so the formulas are
+visible and no extra dependency is needed. The network receives the integer step k as time k / num_train_steps.
 Sampling starts from a fresh Gaussian; the history reaches the network only as conditioning.
 """
 
