@@ -161,8 +161,8 @@ class HandGeometry:
 class FrontCameraConfig:
     """The fixed third-person camera: eye, look-at point and world up."""
 
-    eye_m: tuple[float, float, float] = (1.40, -0.80, 0.38)
-    target_m: tuple[float, float, float] = (0.58, -0.04, -0.22)
+    eye_m: tuple[float, float, float] = (1.45, -0.85, 0.42)
+    target_m: tuple[float, float, float] = (0.56, -0.05, -0.18)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
 
