@@ -45,3 +45,14 @@ def write_tiny_checkpoint(path, spec, method: str = "temporal", seed: int = 0):
 @pytest.fixture(scope="session")
 def tiny_ckpt(tmp_path_factory, sim_spec):
     return write_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny", sim_spec)
+
+
+@pytest.fixture()
+def one_torch_thread():
+    """Tiny models run fastest on one thread, and a shared CI machine is not oversubscribed (restored after)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -17,6 +17,7 @@ from tp_wam_bridge.msgs.typestore import jazzy_typestore
 from tp_wam_bridge.serve.params import params_from_values
 
 T0 = 1_700_000_000.0
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

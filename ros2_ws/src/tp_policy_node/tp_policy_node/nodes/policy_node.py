@@ -112,6 +112,10 @@ class PolicyNode(LifecycleNode):
         params = params_from_values(PolicyNodeParams, current_values(self, PolicyNodeParams))
         params.require_ckpt()
         device = resolve_device(params.device)
+        if params.threads:
+            import torch
+
+            torch.set_num_threads(params.threads)
         cell = load_cell_spec(params.spec) if params.spec else None
         # With a cell spec given, a checkpoint that does not fit it is refused, naming the difference.
         self.policy = Policy.from_checkpoint(params.ckpt, device=device, expected_spec=cell)

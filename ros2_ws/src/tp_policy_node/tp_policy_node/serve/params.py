@@ -24,6 +24,8 @@ SAMPLERS = ("", "ode", "sde", "heun", "ddpm", "ddim")
 class PolicyNodeParams:
     ckpt: str = param("", "checkpoint directory or run directory (required)")
     device: str = param("cpu", "torch device: cpu, cuda, cuda:N or auto")
+    threads: int = param(0, "torch CPU threads (0 = torch's default; 1 leaves the other cores to the bridge)",
+                         min=0, max=256)
     nfe: int = param(10, "integration steps per chunk", min=1, max=1000, dynamic=True)
     sampler: str = param("", "ode | sde | heun (temporal), ddpm | ddim (ddpm); '' = the method's default",
                          dynamic=True)
