@@ -20,6 +20,8 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>tp_msgs</exec_depend>
+  <!-- barrett_ros2 backend: ros2_ws/src/wam_msgs, or Barrett's own wam_msgs -->
+  <exec_depend>wam_msgs</exec_depend>
   <exec_depend>ros2bag</exec_depend>
   <exec_depend>rosbag2_storage_mcap</exec_depend>
   <exec_depend>rosbag2_compression_zstd</exec_depend>
