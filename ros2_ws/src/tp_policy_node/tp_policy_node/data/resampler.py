@@ -35,9 +35,9 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
-import cv2
 import numpy as np
 
+from tp_policy_node.data.images import resize_frames
 from tp_policy_node.data.observation import Observation
 from tp_wam_bridge.cell_spec import CameraSpec, CellSpec
 from tp_wam_bridge.msgs.convert import HandCommandData, JointSample
@@ -53,16 +53,13 @@ _TICK_SNAP = 1e-4
 def resize_to_policy(rgb: np.ndarray, camera: CameraSpec) -> np.ndarray:
     """An RGB frame at the camera's policy size (policy_width x policy_height), uint8 (h, w, 3).
 
-    OpenCV area interpolation, the same as `tp_policy_node.data.images.resize_frames` uses for training
-    windows, so a frame resized live equals one resized by the converter or the trainer.
+    One frame through `tp_policy_node.data.images.resize_frames` (OpenCV area interpolation), the resize the
+    training windows use, so a frame resized live equals one resized by the converter or the trainer.
     """
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"camera {camera.name}: expected a uint8 (H, W, 3) RGB frame, got {rgb.dtype} {rgb.shape}")
-    size = (camera.policy_width, camera.policy_height)
-    if (rgb.shape[1], rgb.shape[0]) == size:
-        return np.ascontiguousarray(rgb)
-    return cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    return resize_frames(rgb[None], (camera.policy_height, camera.policy_width))[0]
 
 
 FrameSource = np.ndarray | Callable[[], np.ndarray]
