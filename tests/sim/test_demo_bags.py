@@ -112,3 +112,18 @@ def test_failed_episode_leaves_no_bag(tmp_path, small_spec, sim_config):
                       runner_config=RunnerConfig(max_duration_s=0.5, render_images=False))
     assert not res.written and "task not done" in res.reason
     assert list(tmp_path.iterdir()) == []
+
+
+def test_compressed_camera_transport(tmp_path, sim_spec_dict, sim_config, typestore):
+    """A cell spec with compressed cameras gets JPEG CompressedImage messages on .../compressed topics."""
+    for cam in sim_spec_dict["cameras"]:
+        cam.update(transport="compressed", topic=cam["topic"] + "/compressed")
+    spec = CellSpec.from_dict(sim_spec_dict)
+    res = run_episode(0, spec, sim_config, TeleoperatorConfig(), tmp_path / "bag", keep_failed=True,
+                      runner_config=RunnerConfig(max_duration_s=0.2, render_images=False))
+    types, _, msgs = _read(tmp_path / "bag", typestore)
+    assert res.written and types["/cameras/front/image_raw/compressed"] == "sensor_msgs/msg/CompressedImage"
+    frames = msgs["/cameras/wrist/image_raw/compressed"]
+    assert len(frames) == 6
+    rgb = cv.compressed_to_rgb(frames[0][1])
+    assert rgb.shape == (240, 320, 3) and rgb.std() > 5
