@@ -15,6 +15,7 @@ from tp_policy_node.data.bag_reader import BagSource
 from tp_policy_node.data.converter import convert_bags
 from tp_policy_node.data.dataset_file import DatasetFile
 from tp_policy_node.data.resampler import NotReady, Resampler
+from tp_policy_node.data.windows import observation_at
 from tp_wam_bridge.msgs import convert as cv
 from tp_wam_bridge.msgs.typestore import jazzy_typestore
 
@@ -61,6 +62,11 @@ def test_live_windows_equal_converted_windows(make_bag, tmp_path, sim_spec):
             np.testing.assert_array_equal(obs.low_dim.astype(np.float32), low.astype(np.float32))
             for c in cams:
                 np.testing.assert_array_equal(obs.images[c], imgs[c])
+            # ... and equal to the training library's own window of that tick.
+            train = observation_at(demo, i, sim_spec)
+            np.testing.assert_array_equal(obs.state_history.astype(np.float32), train.state_history.astype(np.float32))
+            np.testing.assert_array_equal(obs.low_dim.astype(np.float32), train.low_dim.astype(np.float32))
+            assert all(np.array_equal(obs.images[c], train.images[c]) for c in cams)
             compared += 1
             k += 1
 
