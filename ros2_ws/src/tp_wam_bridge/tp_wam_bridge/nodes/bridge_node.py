@@ -114,7 +114,7 @@ class BridgeNode(Node):
             except BackendError as exc:
                 log.warning(f"backend {self.params.backend}: {exc}; retrying in {delay:.1f} s")
                 self._closing.wait(delay)
-                delay = min(delay * 2, 10.0)
+                delay = min(delay * 2, 2.0)  # a replay's simulated cell starts with the bag: do not miss much
         else:
             return
         if self.setup.hand is not None:
