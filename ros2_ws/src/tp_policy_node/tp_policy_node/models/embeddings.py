@@ -28,5 +28,5 @@ class SinusoidalTimeEmbedding(nn.Module):
 
     def forward(self, lam: torch.Tensor) -> torch.Tensor:
         """lam: (B,) in [0, 1] -> (B, dim)."""
-        arg = (lam.float() * self.time_scale)[:, None] * self.freqs[None, :]
+        arg = (lam.to(self.freqs.dtype) * self.time_scale)[:, None] * self.freqs[None, :]
         return torch.cat([arg.sin(), arg.cos()], dim=-1)

@@ -76,6 +76,7 @@ class ObservationEncoder(nn.Module):
             return None
         parts = []
         batch = None
+        dtype = next(self.parameters()).dtype if self.cameras else None
         for i, cam in enumerate(self.cameras):
             if cam not in images:
                 raise ValueError(f"observation encoder: camera {cam!r} missing (got {sorted(images)})")
@@ -85,7 +86,7 @@ class ObservationEncoder(nn.Module):
                 raise ValueError(
                     f"camera {cam!r}: encoder expects {self.image_hw[cam]} images, got {tuple(frames.shape)}"
                 )
-            x = frames.permute(0, 1, 4, 2, 3).float() / 255.0
+            x = frames.permute(0, 1, 4, 2, 3).to(dtype) / 255.0
             x = self._crop(cam, x, None if crop_offsets is None else crop_offsets[:, i])
             feat = self.image_encoders[cam](x.reshape(batch * steps, *x.shape[2:]))
             parts.append(feat.reshape(batch, steps, -1))

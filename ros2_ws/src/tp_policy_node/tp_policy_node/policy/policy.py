@@ -97,17 +97,20 @@ class Policy:
             raise CheckpointError(f"{path}: invalid record: {exc}") from None
         if expected_spec is not None:
             if spec is None:
-                problems = DataLayout.from_spec(expected_spec).mismatch(layout)
+                problems = layout.mismatch(DataLayout.from_spec(expected_spec))
             else:
-                problems = expected_spec.mismatch(spec)
+                problems = spec.mismatch(expected_spec)
             if problems:
                 raise CheckpointError(
-                    f"{path}: checkpoint does not match cell spec {expected_spec.name!r}: " + "; ".join(problems)
+                    f"{path}: checkpoint does not match cell spec {expected_spec.name!r} "
+                    "(checkpoint != expected): " + "; ".join(problems)
                 )
         if expected_layout is not None:
-            problems = expected_layout.mismatch(layout)
+            problems = layout.mismatch(expected_layout)
             if problems:
-                raise CheckpointError(f"{path}: checkpoint does not match the data: " + "; ".join(problems))
+                raise CheckpointError(
+                    f"{path}: checkpoint does not match the data (checkpoint != data): " + "; ".join(problems)
+                )
         norms = meta["normalizers"]
         state_norm = Normalizer.from_dict(norms["state"])
         low_norm = Normalizer.from_dict(norms["low_dim"])

@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from tp_policy_node.data.layout import RobomimicKeys
 from tp_policy_node.data.normalizer import NormalizerConfig
@@ -81,6 +82,7 @@ class TrainConfig:
     keep_checkpoints: int = 2  # older step_* checkpoints are deleted
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     threads: int | None = None  # torch intra-op threads (None: torch's default)
+    dtype: Literal["float32", "float64"] = "float32"  # float64: for numerical checks (e.g. DDP equivalence)
     progress: bool = True
 
     def validate(self) -> None:

@@ -1,9 +1,13 @@
 """Single-process or torchrun DDP (multi-GPU, multi-node; gloo on CPU, nccl on CUDA).
 
 torchrun sets RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR and MASTER_PORT; without them training runs in one
-process. Every rank builds the same global batch (same indices, same noise, same crops: they are functions of
-the seed and the step) and takes its own contiguous slice, so DDP's gradient average equals one process on the
-combined batch.
+process. torchrun's TCP rendezvous store listens on all interfaces (torch's behaviour); where that is not wanted
+(tests, shared machines) set TP_DIST_INIT_METHOD=file:///path/to/rendezvous and GLOO_SOCKET_IFNAME=lo, and start
+the processes with RANK / WORLD_SIZE yourself: then nothing listens beyond 127.0.0.1.
+
+Every rank builds the same global batch (same indices, same noise, same crops: they are functions of the seed
+and the step) and takes its own contiguous slice, so DDP's gradient average equals one process on the combined
+batch.
 """
 
 from __future__ import annotations
@@ -50,7 +54,10 @@ def init_distributed(device: str = "auto") -> DistContext:
     else:
         dev = torch.device("cpu")
     if world > 1 and not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if use_cuda else "gloo", rank=rank, world_size=world)
+        init_method = os.environ.get("TP_DIST_INIT_METHOD") or "env://"
+        dist.init_process_group(
+            backend="nccl" if use_cuda else "gloo", init_method=init_method, rank=rank, world_size=world
+        )
     return DistContext(rank=rank, world_size=world, local_rank=local, device=dev)
 
 

@@ -167,7 +167,8 @@ class Trainer:
         self.valid_set = (
             WindowDataset(valid_demos, self.layout, self.state_norm, self.low_norm, sizes) if valid_demos else None
         )
-        self.model = PolicyModel(cfg.policy, self.layout).to(self.ctx.device)
+        self.dtype = torch.float64 if cfg.dtype == "float64" else torch.float32
+        self.model = PolicyModel(cfg.policy, self.layout).to(self.ctx.device, self.dtype)
         self.param_counts = self.model.parameter_counts()
         o = cfg.optim
         self.optimizer = torch.optim.AdamW(
@@ -207,13 +208,22 @@ class Trainer:
         noise = self.model.draw_training_noise(cfg.batch_size, gen)
         return positions, noise
 
+    def _to_model(self, tree):
+        """Move a batch / noise dict to the model's device, floating tensors to its dtype."""
+        if isinstance(tree, dict):
+            return {k: self._to_model(v) for k, v in tree.items()}
+        if isinstance(tree, torch.Tensor):
+            dtype = self.dtype if tree.is_floating_point() else None
+            return tree.to(self.ctx.device, dtype=dtype)
+        return tree
+
     def train_step(self, step: int) -> dict:
         """Optimizer step number `step` (0-based): returns its log record (loss is this rank's shard mean)."""
         cfg = self.config
         positions, noise = self._global_noise(step)
         shard = self.ctx.shard(cfg.batch_size)
-        batch = self.train_set.batch(positions[shard], self.ctx.device)
-        noise = {k: (v[shard].to(self.ctx.device) if v is not None else None) for k, v in noise.items()}
+        batch = self._to_model(self.train_set.batch(positions[shard]))
+        noise = self._to_model({k: (v[shard] if v is not None else None) for k, v in noise.items()})
         lr = cfg.optim.lr * cosine_with_warmup(step, cfg.steps, cfg.optim.warmup_steps)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
@@ -249,8 +259,7 @@ class Trainer:
             gen = torch.Generator().manual_seed(step_seed(cfg.seed, i, stream=7))
             noise = model.draw_training_noise(len(pos), gen)
             noise["crop"] = None  # centre crop, as at inference
-            noise = {k: (v.to(self.ctx.device) if v is not None else None) for k, v in noise.items()}
-            losses.append(float(model(self.valid_set.batch(pos, self.ctx.device), noise)))
+            losses.append(float(model(self._to_model(self.valid_set.batch(pos)), self._to_model(noise))))
         return float(np.mean(losses))
 
     # ------------------------------------------------------------------ checkpoints
@@ -293,7 +302,9 @@ class Trainer:
         return path
 
     # ------------------------------------------------------------------ the loop
-    def run(self) -> TrainResult:
+    def run(self, stop_at: int | None = None) -> TrainResult:
+        """Train to config.steps (or the time limit). `stop_at` ends the loop after that step without a final
+        checkpoint, as an interruption would (tests resume from the last periodic checkpoint)."""
         from tqdm import tqdm
 
         cfg = self.config
@@ -339,12 +350,12 @@ class Trainer:
                     ckpt = self.save_checkpoint(step)
                     log.plot(self.run_dir / "loss.png", f"{cfg.policy.method.name} ({cfg.preset})")
                 barrier(self.ctx)
-            if stop:
+            if stop or (stop_at is not None and step >= stop_at):
                 break
         bar.close()
         wall = time.perf_counter() - start
         done = step - self.start_step
-        if ckpt is None and main:
+        if ckpt is None and main and stop_at is None:
             ckpt = self.save_checkpoint(step)
         return TrainResult(
             checkpoint=ckpt if ckpt is not None else self.ckpt_root,

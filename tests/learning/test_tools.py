@@ -1,0 +1,44 @@
+"""The command-line tools: train.py --help, offline_eval.py JSON output and its refusal of mismatching data."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tp_policy_node.train.trainer import Trainer
+
+TOOLS = Path(__file__).resolve().parents[2] / "tools"
+
+
+def run_tool(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, timeout=120,
+                          env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+
+
+def test_train_help_names_the_options():
+    out = run_tool(TOOLS / "train.py", "--help")
+    assert out.returncode == 0
+    for flag in ("--data", "--preset", "--method", "--resume", "--set", "torchrun"):
+        assert flag in out.stdout
+
+
+def test_offline_eval_prints_metrics_and_refuses_other_data(tmp_path, learn, sim_spec_dict):
+    spec = learn.tiny_spec(sim_spec_dict)
+    data = learn.write_dataset(tmp_path / "d.hdf5", spec, demos=3, length=30)
+    Trainer(learn.tiny_config(data, "temporal", steps=3), tmp_path / "run").run()
+    out = run_tool(TOOLS / "offline_eval.py", "--ckpt", tmp_path / "run", "--data", data, "--max-ticks", "3",
+                   "--nfe", "2")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["offline"]["ticks"] == 3 and result["offline"]["nfe"] == 2
+    assert set(result["offline"]["executed_rmse_per_dim"]) == set(spec.state_names)
+    coupling = result["static_coupling"]
+    assert coupling["independent_gaussian_2HD"] == 2 * 16 * 9 and coupling["temporal"] > 0
+    assert result["offline"]["straightness_joint_normalized"]["mean"] >= 1.0
+    assert "transport_ee" in result["offline"]  # the WAM follower's forward kinematics were used
+    other = learn.write_dataset(tmp_path / "o.hdf5", learn.tiny_spec(sim_spec_dict, size=20), demos=2, length=30)
+    bad = run_tool(TOOLS / "offline_eval.py", "--ckpt", tmp_path / "run", "--data", other)
+    assert bad.returncode == 2
+    assert "does not fit checkpoint" in bad.stderr and "cameras (name, h, w)" in bad.stderr

@@ -1,0 +1,111 @@
+#!/usr/bin/env python3
+"""Offline evaluation of a checkpoint on a dataset: prints one JSON object.
+
+    python tools/offline_eval.py --ckpt runs/train/tp --data runs/data/sim.hdf5            # held-out demos
+    python tools/offline_eval.py --ckpt ... --data ... --split all --nfe 1 --stride 2
+
+Metrics (method.md): static coupling cost E||x1 - x0||^2 against 2HD on the checkpoint's normalization;
+action error of the policy's chunks against the recorded targets (executed rows and whole chunk, per state
+column); transport cost and straightness of the integration trajectories in normalized joint space and, for
+WAM checkpoints, of the end-effector through the follower's forward kinematics (tp_wam_bridge.model.wam).
+The dataset must fit the checkpoint (state columns, cameras, sizes, low-dim keys, windows): a mismatch is an
+error naming it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from tp_policy_node.checkpoint import CheckpointError
+from tp_policy_node.data.dataset_file import DatasetError, DatasetFile
+from tp_policy_node.data.layout import DataLayout
+from tp_policy_node.data.sequence_dataset import WindowDataset
+from tp_policy_node.metrics.coupling import static_coupling_cost
+from tp_policy_node.metrics.offline import evaluate_offline
+from tp_policy_node.policy.policy import Policy
+
+
+def end_effector_fk(policy: Policy):
+    """(fk, joint columns, note): the WAM follower's forward kinematics when the checkpoint is a WAM cell's."""
+    spec = policy.spec
+    if spec is None:
+        return None, None, "no cell spec in the checkpoint (Robomimic data): end-effector metrics skipped"
+    names = list(policy.layout.state_names)
+    joints = list(spec.follower.joints)
+    if not all(j in names for j in joints):
+        return None, None, "the state does not hold all follower joint positions: end-effector metrics skipped"
+    try:
+        from tp_wam_bridge.model.wam import follower_model
+    except ImportError as exc:
+        return None, None, f"WAM model unavailable ({exc}): end-effector metrics skipped"
+    model = follower_model(joint_names=joints)
+    return model.fk, [names.index(j) for j in joints], "WAM follower tool frame (tp_wam_bridge.model.wam)"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--ckpt", required=True, help="checkpoint directory or run directory (latest checkpoint)")
+    p.add_argument("--data", required=True, help="dataset HDF5 file")
+    p.add_argument("--split", default="valid", help="valid (the checkpoint's held-out demos) | train | all | "
+                   "comma-separated demo names")
+    p.add_argument("--stride", type=int, default=5, help="evaluate every n-th sample tick")
+    p.add_argument("--max-ticks", type=int, help="stop after this many ticks")
+    p.add_argument("--nfe", type=int)
+    p.add_argument("--sampler")
+    p.add_argument("--noise-scale", type=float)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-fk", action="store_true", help="skip end-effector metrics")
+    args = p.parse_args(argv)
+    try:
+        policy = Policy.from_checkpoint(args.ckpt, device=args.device)
+        with DatasetFile(args.data) as ds:
+            if ds.spec is not None:
+                problems = policy.layout.mismatch(DataLayout.from_spec(ds.spec))
+                if problems:
+                    raise CheckpointError(
+                        f"{args.data} does not fit checkpoint {args.ckpt} (checkpoint != data): " + "; ".join(problems)
+                    )
+            dataset_info = policy.meta.get("dataset", {})
+            if args.split == "valid":
+                names = [n for n in dataset_info.get("valid_demos", []) if n in ds.demo_names]
+            elif args.split == "train":
+                names = [n for n in dataset_info.get("train_demos", []) if n in ds.demo_names]
+            elif args.split == "all":
+                names = list(ds.demo_names)
+            else:
+                names = [n.strip() for n in args.split.split(",") if n.strip()]
+            if not names:
+                raise DatasetError(f"{args.data}: split {args.split!r} selects no demos of this file")
+            layout = policy.layout
+            keys = list(layout.state_keys) + list(layout.low_dim_keys) + [c.obs_key for c in layout.cameras]
+            demos = [ds.load_demo(n, keys) for n in names]
+    except (CheckpointError, DatasetError, ValueError) as exc:
+        print(f"offline_eval.py: {exc}", file=sys.stderr)
+        return 2
+    windows = WindowDataset(demos, policy.layout, policy.state_norm, policy.low_dim_norm)
+    fk, columns, fk_note = (None, None, "disabled by --no-fk") if args.no_fk else end_effector_fk(policy)
+    offline = evaluate_offline(
+        policy, demos, stride=args.stride, nfe=args.nfe, sampler=args.sampler, noise_scale=args.noise_scale,
+        seed=args.seed, fk=fk, joint_columns=columns, max_ticks=args.max_ticks,
+    )
+    result = {
+        "checkpoint": str(args.ckpt),
+        "checkpoint_step": policy.meta.get("step"),
+        "dataset": str(args.data),
+        "method": policy.model.method.to_dict(),
+        "split": args.split,
+        "static_coupling": static_coupling_cost(*windows.pairs()),
+        "offline": offline,
+        "end_effector": fk_note,
+    }
+    print(json.dumps(result, indent=2, default=lambda o: float(o) if isinstance(o, np.floating) else str(o)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
