@@ -24,7 +24,7 @@ def generate_launch_description():
         parameters=[{
             "ckpt": ParameterValue(arg("ckpt"), value_type=str),
             "device": ParameterValue(arg("device"), value_type=str),
-            "nfe": arg("nfe"),
+            "nfe": ParameterValue(arg("nfe"), value_type=int),
             "sampler": ParameterValue(arg("sampler"), value_type=str),
             "spec": ParameterValue(arg("spec"), value_type=str),
             "autostart": False,  # launch drives the transitions below

@@ -69,14 +69,14 @@ def generate_launch_description():
                 "backend": string("backend"),
                 "config": string("bridge_config"),
                 "udp.host": string("udp_host"),
-                "udp.port": arg("udp_port"),
+                "udp.port": ParameterValue(arg("udp_port"), value_type=int),
             }],
         ),
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
             condition=ckpt_given,
-            parameters=[{"ckpt": string("ckpt"), "device": string("device"), "nfe": arg("nfe"),
-                         "spec": string("spec")}],
+            parameters=[{"ckpt": string("ckpt"), "device": string("device"), "spec": string("spec"),
+                         "nfe": ParameterValue(arg("nfe"), value_type=int)}],
         ),
         OpaqueFunction(function=_record),
     ])

@@ -56,9 +56,9 @@ def generate_launch_description():
             package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
             parameters=[{
                 "spec": string("spec"),
-                "seed": arg("seed"),
+                "seed": ParameterValue(arg("seed"), value_type=int),
                 "clock": sim_clock,
-                "real_time_factor": arg("real_time_factor"),
+                "real_time_factor": ParameterValue(arg("real_time_factor"), value_type=float),
                 "operator": string("operator"),
             }],
         ),
@@ -69,8 +69,8 @@ def generate_launch_description():
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
             condition=ckpt_given,
-            parameters=[{"ckpt": string("ckpt"), "device": string("device"), "nfe": arg("nfe"),
-                         "spec": string("spec")}],
+            parameters=[{"ckpt": string("ckpt"), "device": string("device"), "spec": string("spec"),
+                         "nfe": ParameterValue(arg("nfe"), value_type=int)}],
         ),
         OpaqueFunction(function=_record),
     ])
