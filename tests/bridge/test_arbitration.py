@@ -107,9 +107,11 @@ def test_operator_takeover_hands_the_arm_to_teleop(make_core, sim_spec):
     taken = next(a for a in obs.items if a.mode == Mode.TELEOP and a.stamp_s > 1.0)
     assert taken.reason.startswith("operator takeover: J1 authority")
     assert taken.requested_mode == Mode.TELEOP
-    # Taken over at the lab law's threshold: |push| at authority 0.25 on J1 (tau_max 7 N m), give or take the
-    # leader's dynamics and one 10 Hz step.
-    threshold = push_at_authority(CFG.arbitration.takeover_authority, np.array([7.0]))[0]
+    # Taken over at the lab law's threshold: the friction dead band + |push| at authority 0.25 on J1
+    # (tau_max 7 N m), give or take the leader's dynamics and one 10 Hz step.
+    threshold = CFG.arbitration.push_deadband_nm[0] + push_at_authority(CFG.arbitration.takeover_authority,
+                                                                        np.array([7.0]))[0]
+    assert core.takeover.threshold_nm[0] == pytest.approx(threshold)
     push_at_switch = (taken.stamp_s - 1.0) * 4.0
     assert threshold - 0.5 < push_at_switch < threshold + 2.5
     assert core.mode == Mode.TELEOP  # and it stays with the operator
@@ -200,3 +202,31 @@ def test_decide_mode_priorities():
     assert (mode, req) == (Mode.TELEOP, Mode.TELEOP)
     assert decide_mode(Mode.TELEOP, False, ArbitrationInputs(**{**base, "leader_linked": False}))[0] == Mode.HOLD
     assert decide_mode(Mode.HOLD, False, ArbitrationInputs(**base))[0] == Mode.HOLD
+
+
+def test_a_moving_policy_is_not_mistaken_for_a_takeover(make_core, sim_spec):
+    """Nobody touches the leader while the policy swings the arm: the leader's own inertia and friction,
+    dragged along by the coupling, must not read as an operator push."""
+    cell = SimCell(SimCellConfig(), sim_spec, seed=0)
+    core = make_core()
+    names = sim_spec.follower.joints
+    amp = np.array([0.15, 0.1, 0.1, 0.1, 0.3, 0.2, 0.3])
+    q0 = cell.follower.q.copy()
+    min_authority = 1.0
+    leader_travel = 0.0
+    for k in range(2000):  # 4 s
+        st = cell.state()
+        if k % 50 == 0 and k >= 100:
+            rows_t = st.t_s + (np.arange(16) - 1) * 0.1
+            rows = q0 + amp * np.sin(2 * np.pi * 0.25 * (rows_t[:, None] - 0.2))
+            core.on_chunk(ChunkData(st.t_s, names, rows, 0.1, 2, 8, k, 0.02))
+        if k == 110:
+            core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+        cell.step(core.control(st))
+        if core.mode == Mode.POLICY:
+            min_authority = min(min_authority, core.arbitration_state().policy_authority)
+        leader_travel = max(leader_travel, abs(cell.leader.q[0] - q0[0]))
+    assert core.mode == Mode.POLICY, core.arbitration_state().reason
+    assert leader_travel > 0.1  # the leader was dragged along by the policy's motion (the operator feels it)
+    assert abs(cell.leader.q[0] - cell.follower.q[0]) < 0.02
+    assert min_authority > 0.5

@@ -169,6 +169,8 @@ def test_targets_slightly_beyond_a_limit_are_clamped(make_core, kinematic_cell, 
     start = READY_Q.copy()
     start[1] = f.upper_rad[1] - 0.2
     cell = kinematic_cell(start)
+    # The kinematic plant stops dead at the clamp, which no physical leader could follow: leave the leader out.
+    cell.leader_frozen = True
     cell.run(core, 0.05, start)
     core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
     for k in range(6):

@@ -31,6 +31,7 @@ class SimBackend:
 
     def read(self) -> CellState:
         state = self.cell.state()
+        self._push = None
         if self.operator is not None:
             action = self.operator.act(state)
             self._push = action.leader_external_tau_nm

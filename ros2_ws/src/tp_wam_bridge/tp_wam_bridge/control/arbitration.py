@@ -108,10 +108,14 @@ class Arbitrator:
     # ------------------------------------------------------------------------------------------ decisions
     def step(self, inputs: ArbitrationInputs) -> ModeChange | None:
         mode, reason, self.requested = decide_mode(self.requested, self.estop_latched, inputs)
-        if self._request_reason and mode != self.mode:
+        handled_request = bool(self._request_reason)
+        if handled_request and mode != self.mode:
             reason = f"{reason} [{self._request_reason}]"
         self._request_reason = ""
         if mode == self.mode:
+            if handled_request:
+                # A request that leaves the mode as it is still changes why it is so ("waiting for a chunk").
+                self.reason = reason
             return None
         change = ModeChange(inputs.t_s, self.mode, mode, reason)
         self.mode = mode

@@ -2,7 +2,8 @@
 
 Per joint J1-J4 (wam_facts.md, lab human/policy arbitration):
     a_j = 1 / (1 + exp(6 |tau_h,j| / tau_max,j - 3)),   tau_max = (7, 5, 3, 2) N m,
-where tau_h is the operator's torque on the leader (estimated by the coupling, low-pass filtered here). The
+where tau_h is the operator's torque on the leader (estimated by the coupling, low-pass filtered here, less a
+dead band for the leader's unmodelled friction). The
 follower gets a_j of the policy's PD torque and (1 - a_j) of the teleop coupling's, so pushing harder hands the
 joint over continuously; once any joint's authority drops below the takeover threshold the arbitration gives
 the arm to the operator (TELEOP).
@@ -42,11 +43,15 @@ class TakeoverEstimator:
     """Low-pass filtered operator push -> per-joint authority and the takeover measure in [0, 1]."""
 
     def __init__(self, tau_max_nm, takeover_authority: float, filter_s: float, period_s: float,
-                 normalized: bool = True):
+                 normalized: bool = True, deadband_nm=None):
         self.tau_max_nm = np.asarray(tau_max_nm, dtype=np.float64)
         self.takeover_authority = float(takeover_authority)
         self.normalized = bool(normalized)
-        self.threshold_nm = push_at_authority(self.takeover_authority, self.tau_max_nm, self.normalized)
+        self.deadband_nm = (np.zeros_like(self.tau_max_nm) if deadband_nm is None
+                            else np.asarray(deadband_nm, dtype=np.float64))
+        # The threshold is on the raw (filtered) push: dead band + the law's inverse at the takeover authority.
+        self.threshold_nm = self.deadband_nm + push_at_authority(self.takeover_authority, self.tau_max_nm,
+                                                                 self.normalized)
         self._alpha = 1.0 if filter_s <= 0 else 1.0 - math.exp(-period_s / filter_s)
         self.push_nm = np.zeros_like(self.tau_max_nm)
         self.authority = authority(self.push_nm, self.tau_max_nm, self.normalized)
@@ -57,7 +62,8 @@ class TakeoverEstimator:
 
     def update(self, push_nm: np.ndarray) -> np.ndarray:
         self.push_nm += self._alpha * (np.asarray(push_nm, dtype=np.float64) - self.push_nm)
-        self.authority = authority(self.push_nm, self.tau_max_nm, self.normalized)
+        effective = np.maximum(np.abs(self.push_nm) - self.deadband_nm, 0.0)
+        self.authority = authority(effective, self.tau_max_nm, self.normalized)
         return self.authority
 
     @property

@@ -104,12 +104,14 @@ class BridgeCore:
         hand_max = config.hand.max_velocity_rad_s or spec.hand.max_velocity_rad_s
         self.hand_max_velocity_rad_s = float(hand_max)
 
-        self.coupling = TeleopCoupling(config.teleop, follower_model, leader_model, self.period_s)
+        arb = config.arbitration
+        self.coupling = TeleopCoupling(config.teleop, follower_model, leader_model, self.period_s,
+                                       push_model_compensation=arb.push_model_compensation,
+                                       push_accel_filter_s=arb.push_accel_filter_s)
         self.executor = ChunkExecutor(config.executor, spec.follower.joints, self.lower, self.upper,
                                       self.period_s, self.hand_max_velocity_rad_s)
-        arb = config.arbitration
         self.takeover = TakeoverEstimator(arb.takeover_tau_max_nm, arb.takeover_authority, arb.push_filter_s,
-                                          self.period_s, arb.authority_normalized)
+                                          self.period_s, arb.authority_normalized, arb.push_deadband_nm)
         self.arbitrator = Arbitrator(Mode[arb.initial_mode], arb.auto_resume_teleop)
         self.leader_link = LinkMonitor(config.teleop.link_timeout_s, config.teleop.relink_after_s, "leader")
         self.follower_link = LinkMonitor(arb.follower_timeout_s, 0.0, "follower")
@@ -363,11 +365,14 @@ class BridgeCore:
             self._policy_authority = 1.0
             return pol
         a = self.takeover.authority
+        self._policy_authority = float(np.min(a))
+        if self._policy_authority > 1.0 - 1e-3:
+            # Nobody pushes: a teleop share under 0.1 % is not worth the wrist solution it needs.
+            return pol
         q_t, dq_t = self.coupling.target(t, lead, fol)
         tel = reference(q_t, dq_t, self._tel_kp, self._tel_kd)
         w = np.zeros(7)
         w[ARM] = 1.0 - a
-        self._policy_authority = float(np.min(a))
         return blend_references(w, pol, tel)
 
     def _finish(self, t: float, ref: JointReference, fol: ArmState, cap: np.ndarray) -> JointReference:

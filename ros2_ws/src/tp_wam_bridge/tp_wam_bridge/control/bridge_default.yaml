@@ -50,6 +50,9 @@ arbitration:
   authority_normalized: true
   takeover_authority: 0.25
   push_filter_s: 0.02
+  push_model_compensation: true
+  push_accel_filter_s: 0.01
+  push_deadband_nm: [1.0, 1.0, 0.5, 0.5]
   gain_ramp_s: 0.2
   auto_resume_teleop: true
   follower_timeout_s: 0.05

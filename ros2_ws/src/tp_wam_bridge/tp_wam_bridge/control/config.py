@@ -140,6 +140,13 @@ class ArbitrationConfig:
     authority_normalized: bool = True  # divide the law by its value at rest, so no push = full authority
     takeover_authority: float = 0.25  # any joint's authority below this hands the arm to the operator
     push_filter_s: float = 0.02  # time constant of the low-pass on the operator's push estimate
+    # The push is what the leader's coupling holds against, minus the torque the leader's own motion needs
+    # (inverse dynamics of the leader model at its measured, filtered acceleration) ...
+    push_model_compensation: bool = True
+    push_accel_filter_s: float = 0.01
+    # ... minus a dead band for what the model misses (joint friction; the simulated leader has 1, 1, 0.5,
+    # 0.5 N m of Coulomb friction, a cable-driven WAM similar): only the push beyond it counts.
+    push_deadband_nm: Vec4 = (1.0, 1.0, 0.5, 0.5)
     gain_ramp_s: float = 0.2  # gains move linearly from the old mode's to the new mode's over this time
     auto_resume_teleop: bool = True  # a restored link returns HOLD to TELEOP when TELEOP is requested
     follower_timeout_s: float = 0.05  # no fresh follower state for this long holds the arm
@@ -152,7 +159,10 @@ class ArbitrationConfig:
         _positive(self.takeover_tau_max_nm, "takeover_tau_max_nm")
         if not 0.0 < self.takeover_authority < 1.0:
             raise ConfigError("takeover_authority", f"must lie in (0, 1), got {self.takeover_authority}")
-        for key in ("push_filter_s", "gain_ramp_s"):
+        for i, v in enumerate(self.push_deadband_nm):
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"push_deadband_nm[{i}]", f"must be >= 0, got {v}")
+        for key in ("push_filter_s", "gain_ramp_s", "push_accel_filter_s"):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) >= 0):
                 raise ConfigError(key, f"must be >= 0, got {getattr(self, key)}")
         if not self.follower_timeout_s > 0:

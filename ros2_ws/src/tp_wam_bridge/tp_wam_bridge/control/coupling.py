@@ -18,9 +18,11 @@ Link loss zeroes both coupling torques at once (the arbitration holds the follow
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from tp_wam_bridge.cell_io import ArmCommand, ArmState
 from tp_wam_bridge.control.config import TeleopConfig
@@ -43,8 +45,14 @@ class LeaderOutput:
 class TeleopCoupling:
     IDLE, SYNC, COUPLED = "idle", "sync", "coupled"
 
-    def __init__(self, config: TeleopConfig, follower_model, leader_model, period_s: float):
+    def __init__(self, config: TeleopConfig, follower_model, leader_model, period_s: float,
+                 push_model_compensation: bool = True, push_accel_filter_s: float = 0.01):
         self.config = config
+        self.leader_model = leader_model
+        self.push_model_compensation = push_model_compensation
+        self._accel_alpha = 1.0 if push_accel_filter_s <= 0 else 1.0 - math.exp(-period_s / push_accel_filter_s)
+        self._leader_ddq = np.zeros(leader_model.nq)
+        self._leader_prev: tuple[float, np.ndarray] | None = None
         self.period_s = float(period_s)
         self.wrist = WristOrientationMap(
             follower_model,
@@ -63,6 +71,7 @@ class TeleopCoupling:
         self.leader_kd = np.asarray(config.leader_kd)
         self.leader_cap = np.asarray(config.leader_torque_cap_nm)
         self.wrist_cap = np.asarray(config.wrist_feedback_cap_nm)
+        self._leader_caps = np.concatenate([self.leader_cap, self.wrist_cap])
         self.sync_velocity = np.asarray(config.sync_velocity_rad_s, dtype=np.float64)
         self._stream = JerkLimitedStream(7, period_s, np.full(7, 10.0), config.sync_max_acceleration_rad_s2,
                                          config.sync_max_jerk_rad_s3)
@@ -133,6 +142,7 @@ class TeleopCoupling:
     def leader_output(self, t_s: float, leader: ArmState, follower: ArmState, active: bool) -> LeaderOutput:
         """The leader's command: pulled toward the follower while linked and active, else gravity only."""
         cfg = self.config
+        self._track_leader_acceleration(t_s, leader)
         if not active:
             self._leader_engaged_t = None
             return LeaderOutput(_gravity_only(leader), np.zeros(4), False, 0.0, 0.0)
@@ -157,11 +167,32 @@ class TeleopCoupling:
         dq_ref[ARM] = follower.dq_rad_s[ARM]
         tau = np.zeros(n)
         tau[WRIST] = clip(scale * tau_w, -self.wrist_cap, self.wrist_cap)
-        caps = np.concatenate([self.leader_cap, self.wrist_cap])
-        ref, _ = clamp_for_torque(JointReference(q_ref, dq_ref, kp, kd, tau), leader.q_rad, leader.dq_rad_s, caps)
+        ref, _ = clamp_for_torque(JointReference(q_ref, dq_ref, kp, kd, tau), leader.q_rad, leader.dq_rad_s,
+                                  self._leader_caps)
+        return LeaderOutput(ref.to_command(), self._operator_push(leader, follower), True, scale, wrist_err)
+
+    # ------------------------------------------------------------------------------------------ operator push
+    def _track_leader_acceleration(self, t_s: float, leader: ArmState) -> None:
+        prev = self._leader_prev
+        if prev is not None and t_s > prev[0]:
+            raw = (leader.dq_rad_s - prev[1]) / (t_s - prev[0])
+            self._leader_ddq += self._accel_alpha * (raw - self._leader_ddq)
+        self._leader_prev = (t_s, leader.dq_rad_s.copy())
+
+    def _operator_push(self, leader: ArmState, follower: ArmState) -> np.ndarray:
+        """The operator's torque on leader J1-J4: what the coupling PD holds against, less the leader's own motion.
+
+        Leader dynamics with gravity compensation: M ddq + C dq = tau_coupling + tau_h (- friction), so
+        tau_h = M ddq + C dq - tau_coupling, with tau_coupling = kp_L (q_F - q_L) + kd_L (dq_F - dq_L).
+        """
         push = self.leader_kp * (leader.q_rad[ARM] - follower.q_rad[ARM]) + self.leader_kd * (
             leader.dq_rad_s[ARM] - follower.dq_rad_s[ARM])
-        return LeaderOutput(ref.to_command(), push, True, scale, wrist_err)
+        if self.push_model_compensation:
+            m = self.leader_model
+            motion = pin.rnea(m.model, m.data, leader.q_rad, leader.dq_rad_s, self._leader_ddq)
+            motion -= pin.computeGeneralizedGravity(m.model, m.data, leader.q_rad)
+            push += motion[ARM]
+        return push
 
 
 def _gravity_only(arm: ArmState) -> ArmCommand:

@@ -53,13 +53,14 @@ class JointReference:
 
 
 def reference(q_rad, dq_rad_s, kp, kd, tau_ff_nm=None) -> JointReference:
+    """A JointReference that shares the given arrays (references are never modified in place)."""
     q = np.asarray(q_rad, dtype=np.float64)
     return JointReference(
-        q.copy(),
-        np.asarray(dq_rad_s, dtype=np.float64).copy(),
-        np.asarray(kp, dtype=np.float64).copy(),
-        np.asarray(kd, dtype=np.float64).copy(),
-        np.zeros_like(q) if tau_ff_nm is None else np.asarray(tau_ff_nm, dtype=np.float64).copy(),
+        q,
+        np.asarray(dq_rad_s, dtype=np.float64),
+        np.asarray(kp, dtype=np.float64),
+        np.asarray(kd, dtype=np.float64),
+        np.zeros_like(q) if tau_ff_nm is None else np.asarray(tau_ff_nm, dtype=np.float64),
     )
 
 
@@ -96,11 +97,15 @@ def clamp_for_torque(ref: JointReference, q_rad, dq_rad_s, tau_cap_nm) -> tuple[
     Joints with kp = 0 cannot be limited through q_ref; their feed-forward torque is clipped instead.
     Returns the reference and a mask of the joints that were clamped.
     """
-    cap = np.asarray(tau_cap_nm, dtype=np.float64)
-    rest = ref.kd * (ref.dq_rad_s - dq_rad_s) + ref.tau_ff_nm
+    cap = tau_cap_nm
+    rest = ref.kd * (ref.dq_rad_s - dq_rad_s)
+    rest += ref.tau_ff_nm
     kp = ref.kp
     if float(kp.min()) > 0.0:
-        q_ref = clip(ref.q_rad, q_rad + (-cap - rest) / kp, q_rad + (cap - rest) / kp)
+        # |kp (q_ref - q) + rest| <= cap  <=>  q_ref in q + [-cap - rest, cap - rest] / kp
+        base = q_rad - rest / kp
+        span = cap / kp
+        q_ref = np.minimum(np.maximum(ref.q_rad, base - span), base + span)
         tau_ff = ref.tau_ff_nm
     else:
         has_kp = kp > 0

@@ -32,6 +32,13 @@ from tp_wam_bridge.hand.bh8_protocol import (
 
 log = logging.getLogger("tp_wam_bridge.bh8")
 
+try:  # pyserial's POSIX backend lets termios.error (not an OSError) escape from ioctl calls on a dead line
+    import termios
+
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, termios.error)
+except ImportError:  # Windows
+    _PORT_ERRORS = (serial.SerialException, OSError)
+
 
 class BH8Client:
     def __init__(self, port: str, baudrate: int = 9600, timeout_s: float = 1.0, init_timeout_s: float = 30.0,
@@ -50,9 +57,12 @@ class BH8Client:
         try:
             self.serial = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05,
                                                 write_timeout=self.timeout_s)
-        except (serial.SerialException, OSError) as exc:
+        except _PORT_ERRORS as exc:
             raise BH8Disconnected(f"cannot open BarrettHand port {self.port}: {exc}") from None
-        self.serial.reset_input_buffer()
+        try:
+            self.serial.reset_input_buffer()
+        except _PORT_ERRORS as exc:
+            raise BH8Disconnected(f"BarrettHand port {self.port}: {exc}") from None
 
     def close(self) -> None:
         if self.serial is not None:
@@ -63,7 +73,7 @@ class BH8Client:
                 pass
             try:
                 self.serial.close()
-            except (serial.SerialException, OSError):
+            except _PORT_ERRORS:
                 pass
             self.serial = None
         self.in_realtime = False
@@ -175,7 +185,7 @@ class BH8Client:
             self._port().flush()
         except serial.SerialTimeoutException:
             raise BH8Timeout(f"writing to {self.port} timed out") from None
-        except (serial.SerialException, OSError) as exc:
+        except _PORT_ERRORS as exc:
             raise BH8Disconnected(f"BarrettHand port {self.port}: {exc}") from None
 
     def _read_until(self, terminator: bytes, timeout_s: float, what: str) -> bytes:
@@ -185,7 +195,7 @@ class BH8Client:
         while True:
             try:
                 chunk = port.read(max(1, port.in_waiting))
-            except (serial.SerialException, OSError) as exc:
+            except _PORT_ERRORS as exc:
                 raise BH8Disconnected(f"BarrettHand port {self.port}: {exc}") from None
             if chunk:
                 buf += chunk
@@ -202,7 +212,7 @@ class BH8Client:
         while len(buf) < size:
             try:
                 chunk = port.read(size - len(buf))
-            except (serial.SerialException, OSError) as exc:
+            except _PORT_ERRORS as exc:
                 raise BH8Disconnected(f"BarrettHand port {self.port}: {exc}") from None
             buf += chunk
             if not chunk and time.monotonic() > deadline:

@@ -102,7 +102,7 @@ class BH8HandDriver:
                 first = False
                 backoff = self.backoff_s[0]
                 self._exchange_loop()
-            except (BH8Error, BH8Timeout, BH8Disconnected, OSError) as exc:
+            except (BH8Error, BH8Timeout, BH8Disconnected, OSError, ValueError) as exc:
                 with self._lock:
                     self._errors += 1
                     self._last_error = f"{type(exc).__name__}: {exc}"
