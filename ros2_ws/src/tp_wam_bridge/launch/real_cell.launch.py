@@ -1,6 +1,6 @@
 """The real WAM cell: two cameras, the bridge on a hardware backend, optionally the policy.
 
-    ros2 launch tp_wam_bridge real_cell.launch.py udp_host:=192.168.1.20
+    ros2 launch tp_wam_bridge real_cell.launch.py udp_host:=192.168.1.20 udp_local_host:=192.168.1.10
     ros2 launch tp_wam_bridge real_cell.launch.py backend:=barrett_ros2 front_source:=/dev/video0
     ros2 launch tp_wam_bridge real_cell.launch.py ckpt:=runs/mug/checkpoints/LATEST device:=cuda
 
@@ -47,7 +47,9 @@ def generate_launch_description():
         DeclareLaunchArgument("backend", default_value="udp", description="udp | barrett_ros2"),
         DeclareLaunchArgument("udp_host", default_value="127.0.0.1",
                               description="host of the libbarrett-side real-time server (udp backend)"),
-        DeclareLaunchArgument("udp_port", default_value="15000", description="its UDP port"),
+        DeclareLaunchArgument("udp_port", default_value="15500", description="its UDP port"),
+        DeclareLaunchArgument("udp_local_host", default_value="127.0.0.1",
+                              description="this PC's address on the WAM network (what the bridge binds)"),
         DeclareLaunchArgument("bridge_config", default_value="",
                               description="bridge gains/limits YAML ('' = the built-in defaults)"),
         DeclareLaunchArgument("cameras", default_value="true", description="start the two camera nodes"),
@@ -70,6 +72,7 @@ def generate_launch_description():
                 "config": string("bridge_config"),
                 "udp.host": string("udp_host"),
                 "udp.port": ParameterValue(arg("udp_port"), value_type=int),
+                "udp.local_host": string("udp_local_host"),
             }],
         ),
         LifecycleNode(
