@@ -33,6 +33,10 @@ class ConfigError(ValueError):
         where = f"{source}: " if source else ""
         super().__init__(f"{where}{key or '<root>'}: {message}")
 
+    def __reduce__(self):
+        # Picklable with its own arguments, so it crosses process pools (multiprocessing) intact.
+        return (type(self), (self.key, self.message, self.source))
+
 
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
