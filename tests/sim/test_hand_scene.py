@@ -186,5 +186,10 @@ def test_sim_config_yaml_round_trip_and_key_errors(tmp_path, sim_config):
     with pytest.raises(ConfigError, match=r"scene\.mug_xx_m: unknown key"):
         load_sim_config(path)
     path.write_text("hand:\n  contact_angle_rad: 3.5\n")
-    with pytest.raises(ConfigError, match=r"hand\.contact_angle_rad: must lie inside finger_range_rad"):
+    with pytest.raises(ConfigError, match=r"hand\.contact_angle_rad: must lie inside finger_range_rad") as info:
         load_sim_config(path)
+    # Errors from worker processes (demo writer, success script) reach the parent intact.
+    import pickle
+
+    again = pickle.loads(pickle.dumps(info.value))
+    assert str(again) == str(info.value) and again.key == "hand.contact_angle_rad"
