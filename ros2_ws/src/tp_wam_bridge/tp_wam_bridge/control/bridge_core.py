@@ -369,7 +369,11 @@ class BridgeCore:
         if self._policy_authority > 1.0 - 1e-3:
             # Nobody pushes: a teleop share under 0.1 % is not worth the wrist solution it needs.
             return pol
-        q_t, dq_t = self.coupling.target(t, lead, fol)
+        # Only J1-J4 are shared (the wrist's weight is 0), so the teleop side needs no wrist solution.
+        q_t = pol.q_rad.copy()
+        dq_t = pol.dq_rad_s.copy()
+        q_t[ARM] = lead.q_rad[ARM]
+        dq_t[ARM] = lead.dq_rad_s[ARM]
         tel = reference(q_t, dq_t, self._tel_kp, self._tel_kd)
         w = np.zeros(7)
         w[ARM] = 1.0 - a
