@@ -230,3 +230,23 @@ def test_a_moving_policy_is_not_mistaken_for_a_takeover(make_core, sim_spec):
     assert leader_travel > 0.1  # the leader was dragged along by the policy's motion (the operator feels it)
     assert abs(cell.leader.q[0] - cell.follower.q[0]) < 0.02
     assert min_authority > 0.5
+
+
+def test_non_finite_measurements_never_reach_a_command(make_core, kinematic_cell):
+    from tp_wam_bridge.cell_io import ArmState, CellState
+
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    cell.run(core, 0.3, lambda t: READY_Q + 0.1 * t)
+    assert core.mode == Mode.TELEOP
+    good = cell.state()
+    nan7 = np.full(7, np.nan)
+    for k in range(30):  # 60 ms of a leader sending NaN, and one NaN follower sample
+        t = good.t_s + (k + 1) * 0.002
+        follower = ArmState(t, nan7, nan7) if k == 3 else ArmState(t, good.follower.q_rad, np.zeros(7))
+        cmd = core.control(CellState(t, follower, ArmState(t, nan7, nan7), good.hand))
+        for arm in (cmd.follower, cmd.leader):
+            for v in (arm.tau_nm, arm.q_ref_rad, arm.dq_ref_rad_s, arm.kp, arm.kd):
+                assert v is None or np.all(np.isfinite(v))
+    # NaN samples are not fresh: the leader link dropped and the arm holds.
+    assert core.mode == Mode.HOLD and not core.arbitration_state().leader_linked

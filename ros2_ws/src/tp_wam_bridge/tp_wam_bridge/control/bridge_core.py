@@ -151,6 +151,8 @@ class BridgeCore:
         self._arbitration = self._arbitration_snapshot(0.0)
         self._reject_log_t: dict[str, float] = {}
         self._policy_first: JointReference | None = None
+        self._shared_cap: np.ndarray | None = None
+        self._finite: dict[str, ArmState] = {}
 
     # ================================================================================== thread-safe inputs
     def on_chunk(self, chunk: ChunkData) -> bool:
@@ -240,7 +242,17 @@ class BridgeCore:
     def control(self, state: CellState) -> CellCommand:
         t0 = time.perf_counter()
         t = float(state.t_s)
-        fol, lead = state.follower, state.leader
+        # The link monitors judge the raw samples (a non-finite one is not fresh); the control laws only ever
+        # see the last finite one, so a sensor glitch cannot put a NaN into a command.
+        link_event = self.leader_link.update(t, state.leader)
+        follower_event = self.follower_link.update(t, state.follower)
+        fol = self._last_finite("follower", state.follower)
+        lead = self._last_finite("leader", state.leader)
+        if fol is None:
+            raise ValueError(f"the first follower state (t={t:.3f} s) is not finite: {state.follower}")
+        if lead is None:
+            lead = ArmState(-math.inf, np.zeros(len(self.spec.leader.joints)), np.zeros(len(self.spec.leader.joints)))
+        state = CellState(t, fol, lead, state.hand)
         with self._lock:
             chunks = list(self._pending_chunks)
             self._pending_chunks.clear()
@@ -253,8 +265,6 @@ class BridgeCore:
             self.hold_stream.reset(clamp_to_limits(fol.q_rad, self.lower, self.upper))
             self.hold_stream.brake()
 
-        link_event = self.leader_link.update(t, lead)
-        follower_event = self.follower_link.update(t, fol)
         if link_event.lost:
             log.warning("%s", self.leader_link.last_reason)
             self.arbitrator.on_link_lost()
@@ -311,7 +321,8 @@ class BridgeCore:
             sp = self.hold_stream.step()
             ref = reference(sp.q_rad, sp.dq_rad_s, self._hold_kp, self._hold_kd)
             self._policy_authority = 0.0
-        ref = self._finish(t, ref, fol, self._caps[mode])
+        cap = self._shared_cap if mode == Mode.POLICY and self._shared_cap is not None else self._caps[mode]
+        ref = self._finish(t, ref, fol, cap)
         self._last_ref = ref
 
         # ---------------------------------------------------------------- leader
@@ -361,13 +372,14 @@ class BridgeCore:
 
     def _share_with_operator(self, t: float, pol: JointReference, lead: ArmState, fol: ArmState) -> JointReference:
         """Lab authority law: J1-J4 get a of the policy's PD torque and 1 - a of the teleop coupling's."""
+        self._shared_cap = None
         if not (self.leader_link.linked and self._leader_engaged):
             self._policy_authority = 1.0
             return pol
         a = self.takeover.authority
         self._policy_authority = float(np.min(a))
         if self._policy_authority > 1.0 - 1e-3:
-            # Nobody pushes: a teleop share under 0.1 % is not worth the wrist solution it needs.
+            # Nobody pushes: a teleop share under 0.1 % is not worth computing.
             return pol
         # Only J1-J4 are shared (the wrist's weight is 0), so the teleop side needs no wrist solution.
         q_t = pol.q_rad.copy()
@@ -377,6 +389,8 @@ class BridgeCore:
         tel = reference(q_t, dq_t, self._tel_kp, self._tel_kd)
         w = np.zeros(7)
         w[ARM] = 1.0 - a
+        # The torque cap is shared like the torque: the operator's share may use the teleop caps.
+        self._shared_cap = (1.0 - w) * self._caps[Mode.POLICY] + w * self._caps[Mode.TELEOP]
         return blend_references(w, pol, tel)
 
     def _finish(self, t: float, ref: JointReference, fol: ArmState, cap: np.ndarray) -> JointReference:
@@ -395,6 +409,12 @@ class BridgeCore:
         return ref.with_q(clamp_to_limits(ref.q_rad, self.lower, self.upper))
 
     # ================================================================================== helpers
+    def _last_finite(self, which: str, arm: ArmState) -> ArmState | None:
+        if np.all(np.isfinite(arm.q_rad)) and np.all(np.isfinite(arm.dq_rad_s)):
+            self._finite[which] = arm
+            return arm
+        return self._finite.get(which)
+
     def _arbitration_inputs(self, t: float) -> ArbitrationInputs:
         return ArbitrationInputs(
             t_s=t,
