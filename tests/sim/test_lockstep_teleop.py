@@ -88,8 +88,12 @@ def test_two_runs_with_one_seed_are_identical(sim_config, sim_spec):
 
 
 def test_ph_operator_succeeds_through_the_bridge(sim_spec, sim_config):
-    for seed in (0, 1):
-        res = run_episode(seed, sim_spec, sim_config, TeleoperatorConfig(style="ph"), bag_path=None)
+    # Seed 1 with an exoskeleton whose wrist axes differ from the follower's (x-y-z instead of z-y-z): the
+    # operator plans the leader's wrist through the leader model, the bridge maps it by orientation.
+    xyz = dataclasses.replace(sim_config, dynamics=dataclasses.replace(sim_config.dynamics,
+                                                                        leader_wrist_axes=("x", "y", "z")))
+    for seed, config in ((0, sim_config), (1, xyz)):
+        res = run_episode(seed, sim_spec, config, TeleoperatorConfig(style="ph"), bag_path=None)
         assert res.success, f"seed {seed}: {res.reason} {res.events} {res.operator_log}"
         assert res.phase == "hung" and list(res.reached) == ["grasped", "carried", "aligned", "hung"]
         assert 8.0 < res.sim_duration_s < 30.0
