@@ -306,7 +306,7 @@ class BridgeCore:
             self._policy_authority = 0.0
         elif mode == Mode.POLICY:
             tx = time.perf_counter()
-            if self._policy_first:
+            if self._policy_first is not None:
                 pol = self._policy_first
                 self._policy_first = None
             else:
@@ -316,8 +316,7 @@ class BridgeCore:
             ref = self._share_with_operator(t, pol, lead, fol)
             coupling_s += time.perf_counter() - tc
         else:
-            if self._policy_first is not None:
-                self._policy_first = None
+            self._policy_first = None
             sp = self.hold_stream.step()
             ref = reference(sp.q_rad, sp.dq_rad_s, self._hold_kp, self._hold_kd)
             self._policy_authority = 0.0
