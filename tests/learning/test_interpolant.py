@@ -191,3 +191,23 @@ def test_bad_sampler_arguments_are_refused():
         m.sample(lambda x, lam: x, x0, sampler="heun", noise_scale=1.0)
     with pytest.raises(ValueError, match="noise_scale must be a finite number"):
         m.sample(lambda x, lam: x, x0, sampler="sde", noise_scale=float("nan"))
+
+
+def test_velocity_projected_source_starts_on_the_target_for_constant_velocity():
+    """Beyond the paper: shifting the history forward by d steps at its last velocity lands exactly on x1 when
+    the motion is uniform, so the flow has nothing left to transport; the plain history is d * v away."""
+    from tp_policy_node.data.windows import source_indices, target_indices
+    from tp_policy_node.generative.temporal import velocity_projected_source
+    from tp_wam_bridge.cell_spec import WindowSpec
+
+    w = WindowSpec()
+    velocity = torch.tensor([0.03, -0.01, 0.002], dtype=torch.float64)
+    s = torch.arange(100, dtype=torch.float64)[:, None] * velocity + torch.tensor([0.5, 1.0, -2.0])
+    t = 50
+    x0 = s[source_indices(t, 100, w)][None]
+    x1 = s[target_indices(t, 100, w)][None]
+    projected = velocity_projected_source(x0, w.shift)
+    torch.testing.assert_close(projected, x1)
+    method = TemporalInterpolant(eps=1.0, source="velocity_projected", shift_steps=w.shift)
+    torch.testing.assert_close(method.source(x0), x1)
+    assert float((x1 - x0).abs().max()) > 0.4

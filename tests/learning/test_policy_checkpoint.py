@@ -124,18 +124,23 @@ def test_bad_observations_are_refused(trained, tmp_path):
 def test_one_step_runs_the_encoder_once_and_yields_a_chunk(trained, tmp_path):
     _, spec, demo = trained
     policy = Policy.from_checkpoint(tmp_path / "run")
-    calls = {"encoder": 0, "body": 0}
-    policy.model.encoder.register_forward_hook(lambda *a: calls.__setitem__("encoder", calls["encoder"] + 1))
+    frames = {"front": [], "wrist": [], "body": 0}
+    for cam, enc in policy.model.encoder.image_encoders.items():
+        enc.register_forward_hook(lambda mod, args, out, cam=cam: frames[cam].append(args[0].shape[0]))
     body = policy.model.net.forward_with_film
 
     def counted(*args, **kwargs):
-        calls["body"] += 1
+        frames["body"] += 1
         return body(*args, **kwargs)
 
     policy.model.net.forward_with_film = counted
     obs = observation_at(demo, 20, spec)
     out = policy.act(obs, nfe=10)
-    assert calls == {"encoder": 1, "body": 10} and out.nfe == 10
+    # One encoder pass per camera for the whole step (both frames of the window), 10 network evaluations.
+    assert frames == {"front": [2], "wrist": [2], "body": 10} and out.nfe == 10
+    # At the next tick only the new frame is encoded: the older one is the previous tick's newest frame.
+    policy.act(observation_at(demo, 21, spec), nfe=10)
+    assert frames["front"] == [2, 1] and frames["wrist"] == [2, 1]
     assert out.positions.shape == (16, 9) and out.positions.dtype == np.float64
     assert 0 < out.encode_s < out.latency_s
     chunk = policy.to_chunk(obs, out, sequence=41)
@@ -146,7 +151,21 @@ def test_one_step_runs_the_encoder_once_and_yields_a_chunk(trained, tmp_path):
     assert policy.execution_rows() == slice(2, 10)
     policy.act(obs, nfe=2, sampler="heun")
     summary = policy.latency_summary()
-    assert summary["count"] == 2 and summary["median_ms"] > 0
+    assert summary["count"] == 3 and summary["median_ms"] > 0
+
+
+def test_accelerated_paths_match_the_plain_policy(trained, tmp_path):
+    _, spec, demo = trained
+    plain = Policy.from_checkpoint(tmp_path / "run", frame_cache=False)
+    cached = Policy.from_checkpoint(tmp_path / "run")
+    ort = Policy.from_checkpoint(tmp_path / "run", backend="onnxruntime")
+    for t in range(10, 14):
+        obs = observation_at(demo, t, spec)
+        ref = plain.act(obs).positions
+        # Same pixels -> same features (up to the convolution's rounding at another batch size).
+        np.testing.assert_allclose(cached.act(obs).positions, ref, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(ort.act(obs).positions, ref, rtol=0, atol=1e-4)
+    assert cached.frame_cache.hits == 3 * 2  # ticks 11..13 reuse one frame per camera
 
 
 def test_hoisted_field_equals_the_plain_forward(trained, tmp_path):

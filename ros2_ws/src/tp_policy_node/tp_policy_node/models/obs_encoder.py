@@ -64,6 +64,42 @@ class ObservationEncoder(nn.Module):
         rows = [frames[b, :, :, int(y) : int(y) + ch, int(x) : int(x) + cw] for b, (y, x) in enumerate(offsets)]
         return torch.stack(rows)
 
+    def prepare_frames(self, cam: str, frames: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
+        """uint8 frames (B, To, h, w, 3) -> cropped float (B * To, 3, ch, cw) in [0, 1], the ResNet's input."""
+        if tuple(frames.shape[2:4]) != self.image_hw[cam]:
+            raise ValueError(f"camera {cam!r}: encoder expects {self.image_hw[cam]} images, got {tuple(frames.shape)}")
+        dtype = next(self.parameters()).dtype
+        x = frames.permute(0, 1, 4, 2, 3).to(dtype) / 255.0
+        x = self._crop(cam, x, offsets)
+        return x.reshape(-1, *x.shape[2:])
+
+    def camera_features(self, images: dict[str, torch.Tensor], crop_offsets: torch.Tensor | None = None) -> dict:
+        """Per-camera, per-frame features {camera: (B, To, feature_dim)}; each frame is encoded on its own."""
+        feats = {}
+        for i, cam in enumerate(self.cameras):
+            if cam not in images:
+                raise ValueError(f"observation encoder: camera {cam!r} missing (got {sorted(images)})")
+            frames = images[cam]
+            x = self.prepare_frames(cam, frames, None if crop_offsets is None else crop_offsets[:, i])
+            feats[cam] = self.image_encoders[cam](x).reshape(frames.shape[0], frames.shape[1], -1)
+        return feats
+
+    def assemble(
+        self, features: dict[str, torch.Tensor], low_dim: torch.Tensor | None, state_cond: torch.Tensor | None
+    ) -> torch.Tensor | None:
+        """The conditioning vector from per-frame camera features, the low-dim window and the newest states."""
+        if self.out_dim == 0:
+            return None
+        parts = [features[cam] for cam in self.cameras]
+        if self.low_dim:
+            parts.append(low_dim)
+        cond = []
+        if parts:
+            cond.append(torch.cat(parts, dim=-1).reshape(parts[0].shape[0], -1))
+        if self.state_cond_dim:
+            cond.append(state_cond.reshape(state_cond.shape[0], -1))
+        return torch.cat(cond, dim=-1)
+
     def forward(
         self,
         images: dict[str, torch.Tensor],
@@ -74,28 +110,4 @@ class ObservationEncoder(nn.Module):
         """-> (B, out_dim), or None when there is nothing to condition on."""
         if self.out_dim == 0:
             return None
-        parts = []
-        batch = None
-        dtype = next(self.parameters()).dtype if self.cameras else None
-        for i, cam in enumerate(self.cameras):
-            if cam not in images:
-                raise ValueError(f"observation encoder: camera {cam!r} missing (got {sorted(images)})")
-            frames = images[cam]
-            batch, steps = frames.shape[:2]
-            if tuple(frames.shape[2:4]) != self.image_hw[cam]:
-                raise ValueError(
-                    f"camera {cam!r}: encoder expects {self.image_hw[cam]} images, got {tuple(frames.shape)}"
-                )
-            x = frames.permute(0, 1, 4, 2, 3).to(dtype) / 255.0
-            x = self._crop(cam, x, None if crop_offsets is None else crop_offsets[:, i])
-            feat = self.image_encoders[cam](x.reshape(batch * steps, *x.shape[2:]))
-            parts.append(feat.reshape(batch, steps, -1))
-        if self.low_dim:
-            parts.append(low_dim)
-            batch = low_dim.shape[0]
-        cond = []
-        if parts:
-            cond.append(torch.cat(parts, dim=-1).reshape(batch, -1))
-        if self.state_cond_dim:
-            cond.append(state_cond.reshape(state_cond.shape[0], -1))
-        return torch.cat(cond, dim=-1)
+        return self.assemble(self.camera_features(images, crop_offsets), low_dim, state_cond)

@@ -77,9 +77,11 @@ class PolicyModel(nn.Module):
         x0 = batch["x0"]
         return self.method.source(x0) if self.method.uses_history_source else x0
 
+    def state_cond(self, batch: dict) -> torch.Tensor | None:
+        return batch["x0"][:, -self.state_cond_steps :] if self.state_cond_steps else None
+
     def encode(self, batch: dict, crop_offsets: torch.Tensor | None = None) -> torch.Tensor | None:
-        state_cond = batch["x0"][:, -self.state_cond_steps :] if self.state_cond_steps else None
-        return self.encoder(batch.get("images") or {}, batch.get("low_dim"), state_cond, crop_offsets)
+        return self.encoder(batch.get("images") or {}, batch.get("low_dim"), self.state_cond(batch), crop_offsets)
 
     def draw_crop_offsets(self, batch: int, generator: torch.Generator) -> torch.Tensor | None:
         """Random-crop offsets (B, cameras, 2) for a training batch, or None without cameras."""
@@ -113,9 +115,13 @@ class PolicyModel(nn.Module):
         return F.mse_loss(pred, ex.target)
 
     # ------------------------------------------------------------------ inference
-    def make_field(self, x0: torch.Tensor, cond: torch.Tensor | None, time_cache: dict | None = None) -> Field:
+    def make_field(
+        self, x0: torch.Tensor, cond: torch.Tensor | None, time_cache: dict | None = None, body=None
+    ) -> Field:
         """The network as a Field with hoisted conditioning: obs FiLM terms once, time FiLM terms per lambda
-        from `time_cache` (filled on first use; valid while the weights do not change)."""
+        from `time_cache` (filled on first use; valid while the weights do not change). `body` replaces the
+        U-Net's convolutional body (same signature as forward_with_film), e.g. an ONNX Runtime session."""
+        body = body or self.net.forward_with_film
         obs_terms = self.net.obs_film(cond)
         source = x0 if self.method.uses_history_source else None
         cache = {} if time_cache is None else time_cache
@@ -127,7 +133,7 @@ class PolicyModel(nn.Module):
             if terms is None:
                 terms = self.net.time_film(torch.full((1,), key, device=device, dtype=x.dtype))
                 cache[key] = terms
-            return self.net.forward_with_film(x, source, self.net.combine_film(terms, obs_terms))
+            return body(x, source, self.net.combine_film(terms, obs_terms))
 
         return field
 

@@ -6,8 +6,10 @@ out = policy.act(obs)                                       # PolicyOutput: posi
 chunk = policy.to_chunk(obs, out, sequence)                 # -> tp_wam_bridge.msgs.convert.ChunkData
 ```
 One `act` = check the observation (shapes, NaN/Inf: ValueError naming what is wrong), normalize, run the
-encoder once, integrate the method with the hoisted field (FiLM time terms cached per lambda across calls),
-un-normalize. The wall time of every call is recorded (`latency_summary`).
+encoder once (only on frames not seen at the previous tick: `frame_cache`), integrate the method with the
+hoisted field (FiLM time terms cached per lambda across calls), un-normalize. `backend="onnxruntime"` runs the
+U-Net body and the image encoders in ONNX Runtime (policy/runtime.py). The wall time of every call is recorded
+(`latency_summary`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from tp_policy_node.data.observation import Observation
 from tp_policy_node.policy.config import PolicyConfig
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.processing import chunk_positions, observation_batch
+from tp_policy_node.policy.runtime import FrameFeatureCache, OnnxImageEncoder, OnnxUnetBody
 from tp_wam_bridge.cell_spec import CellSpec
 from tp_wam_bridge.config_io import ConfigError, from_dict
 from tp_wam_bridge.msgs.convert import ChunkData
@@ -59,9 +62,18 @@ class Policy:
         spec: CellSpec | None = None,
         meta: dict | None = None,
         device: str | torch.device = "cpu",
+        backend: str = "torch",
+        frame_cache: bool = True,
+        threads: int | None = None,
     ):
+        if backend not in ("torch", "onnxruntime"):
+            raise ValueError(f"unknown policy backend {backend!r} (torch | onnxruntime)")
+        if threads:
+            torch.set_num_threads(threads)  # process-wide, as torch's thread pool is
         self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
+        if backend == "onnxruntime" and self.device.type != "cpu":
+            raise ValueError("the onnxruntime backend runs on the CPU; use backend='torch' on a GPU")
+        self.model = model.to(self.device, torch.float32).eval()
         self.config: PolicyConfig = model.config
         self.layout: DataLayout = model.layout
         self.state_norm = state_norm
@@ -70,6 +82,14 @@ class Policy:
         self.meta = meta or {}
         self._time_cache: dict = {}
         self.latencies_s: deque[float] = deque(maxlen=10_000)
+        self.backend = backend
+        self.frame_cache = FrameFeatureCache(4 * model.layout.windows.obs_window) if frame_cache else None
+        self._body = None
+        self._image_encoders = dict(model.encoder.image_encoders.items())
+        if backend == "onnxruntime":
+            self._body = OnnxUnetBody(model.net, model.horizon, threads)
+            for cam, enc in model.encoder.image_encoders.items():
+                self._image_encoders[cam] = OnnxImageEncoder(enc, model.encoder.crop_hw[cam], threads)
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -79,6 +99,9 @@ class Policy:
         device: str | torch.device = "cpu",
         expected_spec: CellSpec | None = None,
         expected_layout: DataLayout | None = None,
+        backend: str = "torch",
+        frame_cache: bool = True,
+        threads: int | None = None,
     ) -> "Policy":
         """Load a checkpoint directory (or a run directory: its latest checkpoint). Never unpickles.
 
@@ -121,7 +144,8 @@ class Policy:
             )
         model = PolicyModel(config, layout)
         load_state_strict(model, read_tensors(path / meta["weights"]["file"]), str(path))
-        return cls(model, state_norm, low_norm, spec=spec, meta=meta, device=device)
+        return cls(model, state_norm, low_norm, spec=spec, meta=meta, device=device, backend=backend,
+                   frame_cache=frame_cache, threads=threads)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -165,9 +189,9 @@ class Policy:
         )
         with torch.inference_mode():
             x0 = self.model.source(batch)
-            cond = self.model.encode(batch)
+            cond = self.encode(batch)
             encoded = time.perf_counter()
-            field = self.model.make_field(x0, cond, self._time_cache)
+            field = self.model.make_field(x0, cond, self._time_cache, body=self._body)
             result = self.model.method.sample(field, x0, nfe, sampler, noise_scale, generator, return_trajectory)
         positions = chunk_positions(result.sample[0], self.state_norm)
         if not np.all(np.isfinite(positions)):
@@ -187,6 +211,34 @@ class Policy:
             noise_scale=noise_scale,
             trajectory=traj,
         )
+
+    def encode(self, batch: dict) -> torch.Tensor | None:
+        """The conditioning vector of a batch of one, encoding only frames the cache does not hold."""
+        enc = self.model.encoder
+        feats = {}
+        for cam in enc.cameras:
+            frames = batch["images"][cam]  # (1, To, h, w, 3) uint8
+            if self.frame_cache is None:
+                x = enc.prepare_frames(cam, frames)
+                feats[cam] = self._image_encoders[cam](x).reshape(1, frames.shape[1], -1)
+                continue
+            pixels = frames[0].cpu().numpy()
+            keys = [FrameFeatureCache.digest(f) for f in pixels]
+            found = [self.frame_cache.get(cam, k) for k in keys]
+            missing = [i for i, f in enumerate(found) if f is None]
+            if missing:
+                x = enc.prepare_frames(cam, frames[:, missing])
+                new = self._image_encoders[cam](x).to(self.device)
+                for j, i in enumerate(missing):
+                    found[i] = new[j]
+                    self.frame_cache.put(cam, keys[i], new[j])
+            feats[cam] = torch.stack(found)[None]
+        return enc.assemble(feats, batch.get("low_dim"), self.model.state_cond(batch))
+
+    def reset(self) -> None:
+        """Forget cached frame features (e.g. between episodes; correctness never depends on it)."""
+        if self.frame_cache is not None:
+            self.frame_cache.clear()
 
     def to_chunk(self, obs: Observation, out: PolicyOutput, sequence: int) -> ChunkData:
         """The chunk message payload: rows for t-o+1 .. t+d, the first future row at index o."""

@@ -1,0 +1,127 @@
+"""Inference accelerators for the policy step, all exact up to float rounding (measured: tools/bench_policy.py).
+
+- `FrameFeatureCache`: the image encoder embeds every frame on its own, so a frame seen at the previous tick
+  (the observation window slides by one frame per tick) need not be encoded again. Frames are keyed by a hash of
+  their bytes, so a reused feature is the feature of bit-identical pixels (computed in a batch of another size,
+so equal up to the convolution kernels' rounding, ~1e-7).
+- `OnnxUnetBody` / `OnnxImageEncoder`: the U-Net's convolutional body and the per-camera ResNets exported to
+  ONNX (in memory, at load) and run by ONNX Runtime, which pre-packs the convolution weights once (PyTorch's
+  eager CPU convolution re-lays them out on every call at batch 1).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import warnings
+from collections import OrderedDict
+
+import numpy as np
+import torch
+from torch import nn
+
+from tp_policy_node.models.unet1d import ConditionalUnet1D
+
+
+class FrameFeatureCache:
+    """Per-camera LRU of frame digest -> feature (feature_dim,) tensor."""
+
+    def __init__(self, capacity_per_camera: int = 8):
+        self.capacity = capacity_per_camera
+        self._store: dict[str, OrderedDict] = {}
+        self.hits = 0
+        self.misses = 0
+
+    @staticmethod
+    def digest(frame: np.ndarray) -> bytes:
+        return hashlib.blake2b(np.ascontiguousarray(frame).data, digest_size=16).digest()
+
+    def get(self, cam: str, key: bytes) -> torch.Tensor | None:
+        store = self._store.get(cam)
+        if store is None or key not in store:
+            self.misses += 1
+            return None
+        store.move_to_end(key)
+        self.hits += 1
+        return store[key]
+
+    def put(self, cam: str, key: bytes, feature: torch.Tensor) -> None:
+        store = self._store.setdefault(cam, OrderedDict())
+        store[key] = feature
+        store.move_to_end(key)
+        while len(store) > self.capacity:
+            store.popitem(last=False)
+
+    def clear(self) -> None:
+        self._store.clear()
+
+
+def _session(model_bytes: bytes, threads: int | None):
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    if threads:
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+    return ort.InferenceSession(model_bytes, options, providers=["CPUExecutionProvider"])
+
+
+def _export(module: nn.Module, args: tuple, names: list[str]) -> bytes:
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tracer warnings about shape checks that are constant at export
+        torch.onnx.export(module, args, buffer, input_names=names, output_names=["out"], dynamo=False,
+                          opset_version=17)
+    return buffer.getvalue()
+
+
+class _Body(nn.Module):
+    def __init__(self, net: ConditionalUnet1D, source: bool):
+        super().__init__()
+        self.net, self.source = net, source
+        self.sizes = [b.film_time.out_features for b in net.film_blocks()]
+
+    def forward(self, x, *rest):
+        src, film = (rest[0], rest[1]) if self.source else (None, rest[0])
+        return self.net.forward_with_film(x, src, list(torch.split(film, self.sizes, dim=1)))
+
+
+class OnnxUnetBody:
+    """Drop-in for ConditionalUnet1D.forward_with_film at batch 1 and a fixed chunk length."""
+
+    def __init__(self, net: ConditionalUnet1D, horizon: int, threads: int | None = None):
+        self.net = net
+        self.uses_source = net.source_dim > 0
+        body = _Body(net, self.uses_source).eval()
+        x = torch.zeros(1, horizon, net.sample_dim)
+        film = torch.zeros(1, sum(body.sizes))
+        args = (x, torch.zeros(1, horizon, net.source_dim), film) if self.uses_source else (x, film)
+        names = ["x", "source", "film"] if self.uses_source else ["x", "film"]
+        with torch.no_grad():
+            self.session = _session(_export(body, args, names), threads)
+        self.names = names
+
+    def __call__(self, x: torch.Tensor, source: torch.Tensor | None, film: list[torch.Tensor]) -> torch.Tensor:
+        flat = torch.cat([f.expand(x.shape[0], -1) for f in film], dim=1)
+        feeds = {"x": x.detach().float().numpy(), "film": flat.detach().float().numpy()}
+        if self.uses_source:
+            feeds["source"] = source.detach().float().numpy()
+        return torch.from_numpy(self.session.run(None, feeds)[0])
+
+
+class OnnxImageEncoder:
+    """Drop-in for a camera's ResNetImageEncoder on (N, 3, h, w) float crops, any N."""
+
+    def __init__(self, encoder: nn.Module, crop_hw: tuple[int, int], threads: int | None = None):
+        x = torch.zeros(2, 3, *crop_hw)
+        buffer = io.BytesIO()
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(encoder.eval(), (x,), buffer, input_names=["image"], output_names=["out"],
+                              dynamic_axes={"image": {0: "n"}, "out": {0: "n"}}, dynamo=False, opset_version=17)
+        self.session = _session(buffer.getvalue(), threads)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.from_numpy(self.session.run(None, {"image": x.detach().float().contiguous().numpy()})[0])
