@@ -35,12 +35,13 @@ class JointReference:
     tau_ff_nm: np.ndarray
 
     def to_command(self, gravity_comp: bool = True) -> ArmCommand:
+        # Shares the arrays: references and commands are never modified in place (no copies at 500 Hz).
         return ArmCommand(
-            tau_nm=self.tau_ff_nm.copy(),
-            q_ref_rad=self.q_rad.copy(),
-            dq_ref_rad_s=self.dq_rad_s.copy(),
-            kp=self.kp.copy(),
-            kd=self.kd.copy(),
+            tau_nm=self.tau_ff_nm,
+            q_ref_rad=self.q_rad,
+            dq_ref_rad_s=self.dq_rad_s,
+            kp=self.kp,
+            kd=self.kd,
             gravity_comp=gravity_comp,
         )
 

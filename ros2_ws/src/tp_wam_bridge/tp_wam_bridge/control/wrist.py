@@ -85,6 +85,8 @@ class WristOrientationMap:
         self._hi_list = [float(v) for v in self._upper]
         self._qf = np.zeros(7)
         self._ql = np.zeros(7)
+        self._leader_key = b""
+        self._leader_cache: tuple[np.ndarray, np.ndarray] = (np.eye(3), np.zeros((3, 3)))
         rf0, jf0 = self.follower_rotation(np.zeros(3))
         rl0, _ = self.leader_rotation(np.zeros(3))
         self.alignment = rf0 @ rl0.T  # C
@@ -106,9 +108,16 @@ class WristOrientationMap:
         return self._rotation_and_jacobian(self.follower, self._qf)
 
     def leader_rotation(self, w_rad) -> tuple[np.ndarray, np.ndarray]:
-        """R~_L(w) and the (3, 3) angular Jacobian of the exoskeleton joints there (base axes)."""
-        self._ql[WRIST] = w_rad
-        return self._rotation_and_jacobian(self.leader, self._ql)
+        """R~_L(w) and the (3, 3) angular Jacobian of the exoskeleton joints there (base axes).
+
+        Cached for the last angles: the solution and the feedback of one cycle ask for the same ones.
+        """
+        key = np.asarray(w_rad, dtype=np.float64).tobytes()
+        if key != self._leader_key:
+            self._ql[WRIST] = w_rad
+            self._leader_cache = self._rotation_and_jacobian(self.leader, self._ql)
+            self._leader_key = key
+        return self._leader_cache
 
     # ------------------------------------------------------------------------------------------ coupling
     def solve(self, leader_w_rad, leader_dw_rad_s, follower_w_init_rad, max_change_rad: float | None = None
