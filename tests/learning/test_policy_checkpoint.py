@@ -195,3 +195,29 @@ def test_any_camera_count_and_state_only(tmp_path, learn, sim_spec_dict, method,
     out = policy.act(obs, nfe=nfe, sampler=sampler, generator=0, return_trajectory=True)
     assert out.positions.shape == (16, 9) and len(out.trajectory) == nfe + 1
     assert np.all(np.isfinite(out.positions))
+
+
+def test_a_safetensors_header_is_never_mistaken_for_a_pickle(tmp_path):
+    """The first byte of a safetensors file is its header length: 0x80 must not read as a pickle opcode."""
+    import safetensors.torch
+
+    from tp_policy_node.checkpoint import _pickle_reason
+
+    for n in range(40):
+        path = tmp_path / f"w{n}.safetensors"
+        safetensors.torch.save_file({"x" * n: torch.zeros(n + 1)}, str(path))
+        assert _pickle_reason(path) is None
+        plain = tmp_path / f"w{n}.weights"
+        path.rename(plain)
+        assert _pickle_reason(plain) is None
+    pickled = tmp_path / "p.weights"
+    torch.save({"a": torch.zeros(2)}, pickled, _use_new_zipfile_serialization=False)
+    assert "pickle protocol header" in _pickle_reason(pickled)
+    torch.save({"a": torch.zeros(2)}, tmp_path / "z.weights")
+    assert "zip archive" in _pickle_reason(tmp_path / "z.weights")
+
+
+def test_a_fresh_run_refuses_a_directory_with_checkpoints(trained, tmp_path, learn):
+    trainer, _, _ = trained
+    with pytest.raises(ValueError, match="already holds checkpoints.*resume"):
+        Trainer(trainer.config, tmp_path / "run")

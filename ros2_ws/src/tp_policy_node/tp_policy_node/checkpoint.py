@@ -59,18 +59,28 @@ def library_versions() -> dict:
     }
 
 
+def _looks_like_safetensors(head: bytes) -> bool:
+    """A safetensors file: an 8-byte little-endian header length, then a JSON header."""
+    if len(head) < 9:
+        return False
+    length = int.from_bytes(head[:8], "little")
+    return 0 < length < 100_000_000 and head[8:9] == b"{"
+
+
 def _pickle_reason(path: Path) -> str | None:
     """Why a file looks like a pickle, or None."""
     if path.suffix.lower() in PICKLE_SUFFIXES:
         return f"its suffix {path.suffix!r} is a torch.save/pickle format"
     try:
         with open(path, "rb") as f:
-            head = f.read(4)
+            head = f.read(16)
     except OSError:
         return None
-    if head[:1] == b"\x80":
+    if _looks_like_safetensors(head):
+        return None
+    if head[:1] == b"\x80" and head[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05"):
         return "it starts with a pickle protocol header"
-    if head == b"PK\x03\x04":
+    if head[:4] == b"PK\x03\x04":
         try:
             with zipfile.ZipFile(path) as z:
                 if any(n.endswith("data.pkl") for n in z.namelist()):

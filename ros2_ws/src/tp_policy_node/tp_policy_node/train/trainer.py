@@ -32,7 +32,7 @@ from tp_policy_node.checkpoint import (
     resolve_checkpoint_dir,
     write_checkpoint,
 )
-from tp_policy_node.data.dataset_file import DatasetFile
+from tp_policy_node.data.dataset_file import DatasetError, DatasetFile
 from tp_policy_node.data.layout import DataLayout
 from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.sequence_dataset import WindowDataset
@@ -71,10 +71,11 @@ def split_demos(names: list[str], dataset: DatasetFile, cfg) -> tuple[list[str],
     if cfg.use_file_splits:
         try:
             train, valid = dataset.split("train"), dataset.split("valid")
+        except DatasetError:
+            pass  # the file has no such masks: split by fraction
+        else:
             keep = set(names)
             return [n for n in train if n in keep], [n for n in valid if n in keep]
-        except Exception:
-            pass
     n_valid = int(round(cfg.valid_fraction * len(names)))
     if cfg.valid_fraction > 0 and len(names) >= 2:
         n_valid = max(1, n_valid)
@@ -126,6 +127,11 @@ class Trainer:
                 self.resume_from = resolve_checkpoint_dir(self.run_dir)
             except CheckpointError:
                 self.resume_from = None  # nothing to resume: start fresh
+        elif any(self.ckpt_root.glob("step_*")):
+            raise ValueError(
+                f"{self.run_dir} already holds checkpoints: continue it with resume (--resume) or choose another "
+                "output directory"
+            )
         self._setup()
 
     # ------------------------------------------------------------------ setup
