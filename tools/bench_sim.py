@@ -134,12 +134,14 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
     print("Demo writing (ph, bags with both cameras raw at native size, MCAP):\n")
     print("| recording | seed | simulated s | wall s | real-time factor | CPU s sim process | CPU s recorder "
-          "| bag MB | written |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| factor on free cores | bag MB | written |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for pipelined, r in rows:
         mode = "pipelined (2 processes)" if pipelined else "in-process"
+        # With a core each, a demo takes as long as its busier process: the load-independent speed.
+        free = r.sim_duration_s / max(r.sim_cpu_s, r.recorder_cpu_s, 1e-9)
         print(f"| {mode} | {r.seed} | {r.sim_duration_s:.1f} | {r.wall_s:.2f} | {r.real_time_factor:.1f}x "
-              f"| {r.sim_cpu_s:.2f} | {r.recorder_cpu_s:.2f} | {r.bag_bytes / 1e6:.0f} | {r.written} |")
+              f"| {r.sim_cpu_s:.2f} | {r.recorder_cpu_s:.2f} | {free:.1f}x | {r.bag_bytes / 1e6:.0f} | {r.written} |")
     print(f"\nmachine after the run: {machine()}")
 
 
