@@ -75,6 +75,7 @@ class ArmDynamics:
         self.dq = np.zeros(self.arm.nq)
         self.tau = self.arm.gravity(self.q)
         self._refresh, self._h = 0, None
+        self._zeros = np.zeros(self.arm.nq)
 
     def state(self, stamp_s: float) -> ArmState:
         return ArmState(stamp_s=stamp_s, q_rad=self.q.copy(), dq_rad_s=self.dq.copy(), tau_nm=self.tau.copy())
@@ -89,29 +90,38 @@ class ArmDynamics:
         limits is clamped into them first (a target beyond a stop is never followed).
         """
         arm = self.arm
-        tau = np.zeros(arm.nq)
-        if command.tau_nm is not None:
-            tau += self._vector(command.tau_nm, "tau_nm")
-        kd = None
+        commanded = self._commanded(command)
+        saturated = np.abs(commanded) > arm.torque_limit_nm
+        tau = self._limited(commanded, command.gravity_comp)
+        if command.gravity_comp:
+            saturated |= np.abs(commanded.clip(-arm.torque_limit_nm, arm.torque_limit_nm)
+                                + pin.computeGeneralizedGravity(arm.model, arm.data, self.q)) > arm.motor_limit_nm
+        return AppliedTorque(motor_nm=tau, saturated=saturated)
+
+    def _commanded(self, command: ArmCommand) -> np.ndarray:
+        """tau_nm + kp (q_ref - q) + kd (dq_ref - dq), before any limit (a few numpy calls: the 500 Hz path)."""
+        arm = self.arm
+        tau = self._zeros if command.tau_nm is None else self._vector(command.tau_nm, "tau_nm")
         if command.q_ref_rad is not None:
             q_ref = np.minimum(np.maximum(self._vector(command.q_ref_rad, "q_ref_rad"), arm.lower_rad), arm.upper_rad)
             kp = arm.stock_kp if command.kp is None else self._vector(command.kp, "kp")
-            tau += kp * (q_ref - self.q)
+            tau = tau + kp * (q_ref - self.q)
         if command.q_ref_rad is not None or command.dq_ref_rad_s is not None:
             # Without q_ref, dq_ref alone damps toward a velocity (kd only).
             kd = arm.stock_kd if command.kd is None else self._vector(command.kd, "kd")
-            dq_ref = 0.0 if command.dq_ref_rad_s is None else self._vector(command.dq_ref_rad_s, "dq_ref_rad_s")
-            tau += kd * (dq_ref - self.dq)
+            dq_err = -self.dq if command.dq_ref_rad_s is None else self._vector(command.dq_ref_rad_s,
+                                                                                "dq_ref_rad_s") - self.dq
+            tau = tau + kd * dq_err
         if not np.isfinite(tau).all():
             self._diagnose(command)
-        limit = arm.torque_limit_nm
-        saturated = np.abs(tau) > limit
-        tau = np.minimum(np.maximum(tau, -limit), limit)
-        if command.gravity_comp:
-            tau += pin.computeGeneralizedGravity(arm.model, arm.data, self.q)
-        peak = arm.motor_limit_nm
-        saturated |= np.abs(tau) > peak
-        return AppliedTorque(motor_nm=np.minimum(np.maximum(tau, -peak), peak), saturated=saturated)
+        return tau
+
+    def _limited(self, commanded: np.ndarray, gravity_comp: bool) -> np.ndarray:
+        arm = self.arm
+        tau = np.minimum(np.maximum(commanded, -arm.torque_limit_nm), arm.torque_limit_nm)
+        if gravity_comp:
+            tau = tau + pin.computeGeneralizedGravity(arm.model, arm.data, self.q)
+        return np.minimum(np.maximum(tau, -arm.motor_limit_nm), arm.motor_limit_nm)
 
     def _vector(self, values, label: str) -> np.ndarray:
         arr = np.asarray(values, dtype=np.float64)
@@ -131,16 +141,19 @@ class ArmDynamics:
     # -------------------------------------------------------------------- integration
     INERTIA_REFRESH_STEPS = 10  # the diagonal of M changes slowly: refresh it every few substeps
 
-    def step(self, command: ArmCommand, dt_s: float, external_tau_nm: np.ndarray | None = None) -> AppliedTorque:
-        """Advance one control cycle of `dt_s` under `command` (+ an external joint torque, not limited)."""
-        applied = self.motor_torque(command)
-        tau = applied.motor_nm
+    def step(self, command: ArmCommand, dt_s: float, external_tau_nm: np.ndarray | None = None) -> np.ndarray:
+        """Advance one control cycle of `dt_s` under `command` (+ an external joint torque, not limited).
+
+        Returns the motor torque applied over the cycle [N m].
+        """
+        motor = self._limited(self._commanded(command), command.gravity_comp)
+        tau = motor
         if external_tau_nm is not None:
             ext = self._vector(external_tau_nm, "external torque")
             tau = tau + ext
             if not np.isfinite(tau).all():
                 _check_finite(f"{self.arm.name} external torque", ext, self.arm.joint_names)
-        self.tau = applied.motor_nm
+        self.tau = motor
         h = dt_s / self.substeps
         model, data = self.arm.model, self.arm.data
         lo, hi = self.arm.lower_rad, self.arm.upper_rad
@@ -155,8 +168,9 @@ class ArmDynamics:
                 self._refresh, self._h = self.INERTIA_REFRESH_STEPS, h
             self._refresh -= 1
             dq = (dq + h * pin.aba(model, data, q, dq, tau)) * self._damp
-            # Coulomb friction as a velocity decrement that cannot reverse a joint.
-            dq = np.sign(dq) * np.maximum(np.abs(dq) - self._friction_dv, 0.0)
+            # Coulomb friction as a velocity decrement that cannot reverse a joint:
+            # sign(dq) max(|dq| - dv, 0), written with fewer array operations.
+            dq = dq - np.minimum(np.maximum(dq, -self._friction_dv), self._friction_dv)
             q = q + h * dq
             if ((q < lo) | (q > hi)).any():
                 q, dq = self._stops(q, dq)
@@ -168,7 +182,7 @@ class ArmDynamics:
             joints = [self.arm.joint_names[i] for i in np.flatnonzero(np.abs(dq) > self.velocity_fault_rad_s)]
             raise SimFault(f"{self.arm.name} diverged: joints {joints} exceed {self.velocity_fault_rad_s} rad/s "
                            f"(dq {np.round(dq, 2).tolist()})")
-        return applied
+        return motor
 
     def _stops(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inelastic joint stops: clamp the position, remove the outward velocity."""
