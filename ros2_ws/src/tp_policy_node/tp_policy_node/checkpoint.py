@@ -200,6 +200,13 @@ def optimizer_from_records(optimizer: torch.optim.Optimizer, tensors: dict[str, 
     for g in record["param_groups"]:
         groups.append({k: (tuple(v) if k == "betas" else v) for k, v in g.items()})
     optimizer.load_state_dict({"state": state, "param_groups": groups})
+    # Give every per-parameter state tensor its parameter's memory layout (channels-last convolutions): the fused
+    # AdamW kernel walks parameter and state in the same order, so a layout mismatch would corrupt the update.
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            for key, value in optimizer.state.get(param, {}).items():
+                if isinstance(value, torch.Tensor) and value.shape == param.shape:
+                    optimizer.state[param][key] = torch.empty_like(param, dtype=value.dtype).copy_(value)
 
 
 def write_checkpoint(
