@@ -1,8 +1,9 @@
 """Policy configuration (frozen dataclasses, YAML via config_io) and the three presets.
 
 Presets (parameter counts printed by tools/train.py and tools/bench_policy.py):
-- `cpu`   : small U-Net (64/128/256) and a narrow ResNet-18-shaped encoder (width 16) on images resized to
-            48x48 and cropped to 44x44: trains a usable policy in minutes on 2 CPU cores.
+- `cpu`   : small U-Net (32/64/128, 1.6M) and a narrow ResNet-18-shaped encoder (width 16, 0.7M per camera) on
+            images resized to 48x48 and cropped to 44x44: ~300 samples/s of training on 2 CPU cores, the encoder
+            taking two thirds of it (measured); a 64/128/256 U-Net (5M) costs a third more time per step.
 - `paper` : the paper's ~17M-parameter U-Net (down_dims 256/512, kernel 5, time embedding 128 -> 16.9M with two
             cameras) with a full-width ResNet-18 per camera at 96x96, crop 84x84.
 - `dp`    : Diffusion Policy's default U-Net (down_dims 512/1024/2048, kernel 5, time embedding 128 -> 255M),
@@ -105,7 +106,7 @@ def preset(name: str, method: str = "temporal") -> PolicyConfig:
     if name == "cpu":
         return PolicyConfig(
             method=method_cfg,
-            unet=UNetConfig(down_dims=(64, 128, 256), kernel_size=5, time_embed_dim=64),
+            unet=UNetConfig(down_dims=(32, 64, 128), kernel_size=5, time_embed_dim=64),
             encoder=EncoderConfig(width=16, stages=4, num_keypoints=32, feature_dim=64, resize=(48, 48), crop=(44, 44)),
         )
     if name == "paper":
