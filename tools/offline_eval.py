@@ -3,6 +3,7 @@
 
     python tools/offline_eval.py --ckpt runs/train/tp --data runs/data/sim.hdf5            # held-out demos
     python tools/offline_eval.py --ckpt ... --data ... --split all --nfe 1 --stride 2
+    python tools/offline_eval.py --data runs/data/sim.hdf5                  # no checkpoint: static coupling only
 
 Metrics (method.md): static coupling cost E||x1 - x0||^2 against 2HD on the checkpoint's normalization;
 action error of the policy's chunks against the recorded targets (executed rows and whole chunk, per state
@@ -23,6 +24,7 @@ import numpy as np
 from tp_policy_node.checkpoint import CheckpointError
 from tp_policy_node.data.dataset_file import DatasetError, DatasetFile
 from tp_policy_node.data.layout import DataLayout
+from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.sequence_dataset import WindowDataset
 from tp_policy_node.metrics.coupling import static_coupling_cost
 from tp_policy_node.metrics.offline import evaluate_offline
@@ -46,9 +48,30 @@ def end_effector_fk(policy: Policy):
     return model.fk, [names.index(j) for j in joints], "WAM follower tool frame (tp_wam_bridge.model.wam)"
 
 
+def coupling_only(path: str) -> int:
+    """Static coupling cost of a dataset (our format) on a normalizer fitted to all of its demos."""
+    try:
+        with DatasetFile(path) as ds:
+            if ds.spec is None:
+                raise DatasetError(f"{path}: a Robomimic file: give --ckpt (its layout names the state keys)")
+            layout = DataLayout.from_spec(ds.spec)
+            demos = [ds.load_demo(n, list(layout.state_keys)) for n in ds.demo_names]
+    except (DatasetError, ValueError) as exc:
+        print(f"offline_eval.py: {exc}", file=sys.stderr)
+        return 2
+    layout = DataLayout(layout.state_keys, layout.state_names, (), (), (), layout.windows, layout.rate_hz)
+    states = np.concatenate([d.state(layout.state_keys) for d in demos])
+    state_norm = Normalizer.fit(states, names=layout.state_names)
+    windows = WindowDataset(demos, layout, state_norm, Normalizer.fit(np.zeros((1, 0))))
+    print(json.dumps({"dataset": str(path), "demos": len(demos), "normalizer": state_norm.to_dict(),
+                      "static_coupling": static_coupling_cost(*windows.pairs())}, indent=2))
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ckpt", required=True, help="checkpoint directory or run directory (latest checkpoint)")
+    p.add_argument("--ckpt", help="checkpoint directory or run directory (latest checkpoint); without it only the "
+                   "dataset's static coupling cost is computed (normalizer fitted on all its demos)")
     p.add_argument("--data", required=True, help="dataset HDF5 file")
     p.add_argument("--split", default="valid", help="valid (the checkpoint's held-out demos) | train | all | "
                    "comma-separated demo names")
@@ -61,6 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-fk", action="store_true", help="skip end-effector metrics")
     args = p.parse_args(argv)
+    if not args.ckpt:
+        return coupling_only(args.data)
     try:
         policy = Policy.from_checkpoint(args.ckpt, device=args.device)
         with DatasetFile(args.data) as ds:
