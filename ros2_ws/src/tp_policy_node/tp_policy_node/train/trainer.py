@@ -109,7 +109,7 @@ class TrainResult:
     steps: int
     final_loss: float | None
     val_loss: float | None
-    samples_per_s: float
+    samples_per_s: float  # training throughput (optimizer steps only)
     wall_s: float
 
 
@@ -323,13 +323,17 @@ class Trainer:
         bar = tqdm(total=cfg.steps, initial=self.start_step, disable=not (main and cfg.progress),
                    mininterval=1.0, dynamic_ncols=True, desc=f"{cfg.policy.method.name}")
         start = time.perf_counter()
-        tick, tick_step = start, self.start_step
+        interval_s, train_s, tick_step = 0.0, 0.0, self.start_step  # optimizer-step time only (no val/ckpt)
         last_loss, val_loss, sps = None, None, 0.0
         ckpt = None
         step = self.start_step
         losses: list[float] = []
         while step < cfg.steps:
+            step_start = time.perf_counter()
             rec = self.train_step(step)
+            elapsed = time.perf_counter() - step_start
+            interval_s += elapsed
+            train_s += elapsed
             step = rec["step"]
             losses.append(rec["loss"])
             bar.update(1)
@@ -339,8 +343,8 @@ class Trainer:
             last = step == cfg.steps or stop
             if step % cfg.log_every == 0 or last:
                 now = time.perf_counter()
-                sps = cfg.batch_size * (step - tick_step) / max(now - tick, 1e-9)
-                tick, tick_step = now, step
+                sps = cfg.batch_size * (step - tick_step) / max(interval_s, 1e-9)
+                interval_s, tick_step = 0.0, step
                 rec["loss"] = all_reduce_mean(float(np.mean(losses)), self.ctx)
                 losses = []
                 last_loss = rec["loss"]
@@ -369,6 +373,6 @@ class Trainer:
             steps=step,
             final_loss=last_loss,
             val_loss=val_loss,
-            samples_per_s=cfg.batch_size * done / wall if wall > 0 and done else 0.0,
+            samples_per_s=cfg.batch_size * done / train_s if train_s > 0 and done else 0.0,
             wall_s=wall,
         )
