@@ -82,3 +82,20 @@ def test_robomimic_layout_loads_with_given_keys(tmp_path):
         assert d.state(["robot0_joint_pos", "robot0_gripper_qpos"]).shape == (3, 9)
         with pytest.raises(DatasetError, match="lacks obs keys \\['agentview_image'\\]"):
             ds.load_demo("demo_2", ["agentview_image"])
+
+
+def test_finished_artifacts_have_normal_permissions(tmp_path, sim_spec):
+    import os
+
+    from tp_wam_bridge.config_io import atomic_write_text
+
+    mask = os.umask(0o022)
+    try:
+        path = tmp_path / "ds.hdf5"
+        with DatasetWriter(path, sim_spec) as w:
+            w.add_demo(_demo(2, np.random.default_rng(0)), np.arange(2) * 0.1)
+        atomic_write_text(tmp_path / "cfg.yaml", "a: 1\n")
+    finally:
+        os.umask(mask)
+    assert (path.stat().st_mode & 0o777) == 0o644
+    assert ((tmp_path / "cfg.yaml").stat().st_mode & 0o777) == 0o644

@@ -30,7 +30,7 @@ import safetensors
 import safetensors.torch
 import torch
 
-from tp_wam_bridge.config_io import atomic_write_text
+from tp_wam_bridge.config_io import atomic_write_text, default_permissions
 
 FORMAT_NAME = "tp-policy-checkpoint"
 FORMAT_VERSION = 1
@@ -236,6 +236,7 @@ def write_checkpoint(
         for f in tmp.iterdir():
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())
+        default_permissions(tmp)
         old = None
         if target.exists():
             old = target.parent / f".{target.name}.old-{os.getpid()}"

@@ -185,6 +185,17 @@ def load_yaml(cls: type[T], path: str | os.PathLike) -> T:
     return from_dict(cls, read_mapping(path), source=str(path))
 
 
+def default_permissions(path: str | os.PathLike) -> None:
+    """Give a file or folder made by mkstemp/mkdtemp (0600/0700) the usual umask-based permissions.
+
+    Temporary files are private while they are written; once moved into place, an artifact (dataset,
+    checkpoint, report) must be readable like any other file the user creates.
+    """
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, (0o777 if os.path.isdir(path) else 0o666) & ~mask)
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write a text file through a temporary file in the same folder and rename it into place."""
     path = Path(path)
@@ -195,6 +206,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        default_permissions(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 
 from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.config_io import default_permissions
 
 FORMAT_NAME = "tp-dataset"
 FORMAT_VERSION = 1
@@ -175,6 +176,7 @@ class DatasetWriter:
                     mask.create_dataset(split, data=np.array(names, dtype="S"))
             self._h5.close()
             self._h5 = None
+            default_permissions(self._tmp)
             os.replace(self._tmp, self.path)
         except BaseException:
             self.abort()
