@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, Synchronization
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
 
 from tp_wam_bridge.control.setpoint import clip
 
@@ -54,6 +54,7 @@ class JerkLimitedStream:
         self._stopped = False
         self._braking = False
         self._last_result = Result.Finished
+        self.sync_fallbacks = 0  # plans made without time synchronization (see _update)
 
     def set_limits(self, max_velocity, max_acceleration, max_jerk) -> None:
         self._vmax = np.asarray(max_velocity, dtype=np.float64).reshape(self.dof)
@@ -106,6 +107,7 @@ class JerkLimitedStream:
         inp.target_velocity = tdq.tolist()
         inp.target_acceleration = [0.0] * self.dof
         inp.minimum_duration = None if min_duration_s is None else max(float(min_duration_s), self.period_s)
+        inp.synchronization = Synchronization.Time
         self._braking = False
         self._stopped = False
 
@@ -118,6 +120,7 @@ class JerkLimitedStream:
         inp.target_velocity = [0.0] * self.dof
         inp.target_acceleration = [0.0] * self.dof
         inp.minimum_duration = None
+        inp.synchronization = Synchronization.Time
         self._braking = True
         self._stopped = False
 
@@ -148,8 +151,17 @@ class JerkLimitedStream:
     def _update(self) -> Setpoint:
         try:
             result = self._otg.update(self._inp, self._out)
-        except RuntimeError as exc:  # ruckig raises RuckigError (a RuntimeError) on invalid input
-            raise TrajectoryError(f"ruckig refused the input: {exc}") from None
+        except (RuckigError, RuntimeError) as exc:  # RuckigError is not a RuntimeError
+            if self._inp.synchronization == Synchronization.No:
+                raise TrajectoryError(f"ruckig refused the input: {exc}") from None
+            # Time synchronization has numerically infeasible corner cases (ruckig: "error in step 2 in dof ...
+            # for t sync") while every joint's own time-optimal profile exists: plan so until the next target.
+            self._inp.synchronization = Synchronization.No
+            self.sync_fallbacks += 1
+            try:
+                result = self._otg.update(self._inp, self._out)
+            except (RuckigError, RuntimeError) as exc2:
+                raise TrajectoryError(f"ruckig refused the input: {exc2}") from None
         self._last_result = result
         if result not in (Result.Working, Result.Finished):
             raise TrajectoryError(f"ruckig returned {result!r}")
