@@ -13,8 +13,9 @@ depend on them; the NFE is fixed). Paths:
 - fastest     : ONNX Runtime for the U-Net body and the ResNets, observation FiLM terms once per step, time
                 FiLM terms cached per lambda, frames seen at the previous tick not re-encoded (the observation
                 window slides by one frame per tick, as in closed loop)
-Every row is measured over a stream of consecutive ticks. Prints markdown tables (docs/benchmarks.md,
-"Policy inference") with the machine and its load before and after, so runs on a busy machine can be told apart.
+Every row is measured over a stream of consecutive ticks, the two paths alternating tick by tick. Prints
+markdown tables (docs/benchmarks.md, "Policy inference") with the machine and its load before and after, so runs
+on a busy machine can be told apart.
 """
 
 from __future__ import annotations
@@ -111,6 +112,26 @@ def time_steps(step, stream: list[Observation], reps: int, warmup: int) -> tuple
     return float(np.median(ms)), float(np.percentile(ms, 95))
 
 
+def time_pair(step_a, step_b, stream: list[Observation], reps: int, warmup: int):
+    """Two paths timed alternately tick by tick, so a changing machine load hits both alike."""
+    for obs in stream[:warmup]:
+        step_a(obs)
+        step_b(obs)
+    ta, tb = [], []
+    for obs in stream[warmup : warmup + reps]:
+        start = time.perf_counter()
+        step_a(obs)
+        mid = time.perf_counter()
+        step_b(obs)
+        ta.append(mid - start)
+        tb.append(time.perf_counter() - mid)
+    stats = []
+    for t in (ta, tb):
+        ms = np.asarray(t) * 1e3
+        stats.append((float(np.median(ms)), float(np.percentile(ms, 95))))
+    return stats
+
+
 def parameter_table() -> list[str]:
     spec = load_cell_spec("cell_sim")
     layout = DataLayout.from_spec(spec)
@@ -197,7 +218,7 @@ def main(argv=None) -> int:
     print(f"machine: {info['cpu']}, nproc {info['nproc']}, torch {info['torch']} ({torch.get_num_threads()} "
           f"threads), onnxruntime {info['onnxruntime']}, Python {info['python']}")
     print(f"load average before: {load()}")
-    print(f"command: python tools/bench_policy.py {' '.join(argv or [])}".rstrip())
+    print(f"command: python tools/bench_policy.py {' '.join(sys.argv[1:] if argv is None else argv)}".rstrip())
     print("\nParameter counts (cell_sim: 2 cameras, D = 9, 4 low-dim, H = 16, To = 2)\n")
     print("\n".join(parameter_table()))
     stream = observation_stream(spec, args.warmup + reps + 2)
@@ -212,9 +233,11 @@ def main(argv=None) -> int:
                                 make_policy(cfg, spec, "onnxruntime", True, args.threads))
         plain, fast = policies[method]
         n = max(3, reps // 3) if nfe >= 100 else reps
-        pm, pp = time_steps(lambda o, pl=plain, k=nfe, s=sampler: plain_step(pl, o, k, s), stream, n, args.warmup)
-        fm, fp = time_steps(lambda o, f=fast, k=nfe, s=sampler: f.act(o, nfe=k, sampler=s, generator=0), stream, n,
-                            args.warmup)
+        (pm, pp), (fm, fp) = time_pair(
+            lambda o, pl=plain, k=nfe, s=sampler: plain_step(pl, o, k, s),
+            lambda o, f=fast, k=nfe, s=sampler: f.act(o, nfe=k, sampler=s, generator=0),
+            stream, n, args.warmup,
+        )
         label = {"temporal": "Temporal Policy", "cfm": "CFM", "ddpm": "DDPM" if sampler == "ddpm" else "DDIM"}
         table.append(f"| {label[method]} | {sampler} | {nfe} | {pm:.1f} / {pp:.1f} | {fm:.1f} / {fp:.1f} | "
                      f"{pm / fm:.2f}x |")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 import warnings
 from collections import OrderedDict
 
@@ -56,15 +57,20 @@ class FrameFeatureCache:
         self._store.clear()
 
 
+SPIN = os.environ.get("TP_ORT_SPIN", "0") == "1"
+
+
 def _session(model_bytes: bytes, threads: int | None):
     import onnxruntime as ort
 
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    if threads:
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
+    options.intra_op_num_threads = threads or torch.get_num_threads()
+    options.inter_op_num_threads = 1
+    # ONNX Runtime's idle workers spin by default; between two runs the policy's torch ops then compete with
+    # them for the same cores (measured: 60 ms instead of 1 ms for the FiLM terms on 2 cores).
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if SPIN else "0")
     return ort.InferenceSession(model_bytes, options, providers=["CPUExecutionProvider"])
 
 
