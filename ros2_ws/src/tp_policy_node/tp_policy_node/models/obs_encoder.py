@@ -61,7 +61,8 @@ class ObservationEncoder(nn.Module):
         if offsets is None:
             top, left = (h - ch) // 2, (w - cw) // 2
             return frames[..., top : top + ch, left : left + cw]
-        rows = [frames[b, :, :, int(y) : int(y) + ch, int(x) : int(x) + cw] for b, (y, x) in enumerate(offsets)]
+        corners = offsets.to("cpu").tolist()  # one transfer, not one per sample on a GPU
+        rows = [frames[b, :, :, y : y + ch, x : x + cw] for b, (y, x) in enumerate(corners)]
         return torch.stack(rows)
 
     def prepare_frames(self, cam: str, frames: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
