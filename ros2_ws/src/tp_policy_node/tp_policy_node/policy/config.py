@@ -12,7 +12,6 @@ Presets (parameter counts printed by tools/train.py and tools/bench_policy.py):
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -122,7 +121,3 @@ def preset(name: str, method: str = "temporal") -> PolicyConfig:
             encoder=EncoderConfig(width=64, crop=(84, 84)),
         )
     raise ConfigError("preset", f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
-
-
-def replace(config, **changes):
-    return dataclasses.replace(config, **changes)
