@@ -21,6 +21,8 @@ import sys
 
 import yaml
 
+from tp_policy_node.checkpoint import CheckpointError
+from tp_policy_node.data.dataset_file import DatasetError
 from tp_policy_node.train.config import load_train_config, set_dotted
 from tp_policy_node.train.distributed import init_distributed, shutdown
 from tp_policy_node.train.trainer import Trainer
@@ -81,7 +83,11 @@ def main(argv=None) -> int:
         return 2
     ctx = init_distributed(config.device)
     try:
-        trainer = Trainer(config, args.out, resume=args.resume, ctx=ctx)
+        try:
+            trainer = Trainer(config, args.out, resume=args.resume, ctx=ctx)
+        except (DatasetError, CheckpointError) as exc:  # a missing / corrupt dataset or checkpoint: say which
+            print(f"train.py: {exc}", file=sys.stderr)
+            return 2
         if ctx.is_main:
             counts = trainer.param_counts
             print(
