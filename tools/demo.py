@@ -1,29 +1,80 @@
 #!/usr/bin/env python3
-"""The main job on the simulated cell (placeholder until the pipeline stages land: see issue 8).
+"""The main job on the simulated cell: demos -> bags -> dataset -> TP, CFM, DDPM -> closed-loop evaluation -> report.
 
-For now it runs what exists: loads the simulated cell spec and the tp_msgs interfaces and prints the layout.
+    python tools/demo.py                       # the full main job into runs/demo/ (about 20 min on 2 cores)
+    python tools/demo.py --quick --out runs/quick     # CI variant (under 3 min): checks the pipeline, not success
+    python tools/demo.py --config my.yaml      # MainJobConfig YAML: only what differs from the full job
+    python tools/demo.py --plan                # print the stages that would run, run nothing
+
+Stages (each a tool invocation on one core, two side by side): scripted-teleoperator demos written as ROS 2
+bags (tools/sim_demos.py), conversion to the training dataset (tools/convert_bags.py), training of Temporal
+Policy and the CFM and DDPM baselines on the same data with the CPU preset (tools/train.py), closed-loop
+evaluation of each at several NFE on held-out scenes (tools/evaluate.py), then <out>/report/report.md with
+success vs NFE, transport cost and straightness, latency, loss curves and a contact sheet of camera frames.
+
+Interrupted? Run the same command again: finished stages are skipped, an interrupted training resumes from its
+newest checkpoint, half-written artifacts are never read. Exit status: 0 done, 1 a stage failed, 2 bad config.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
 
-from tp_wam_bridge.cell_spec import load_cell_spec
-from tp_wam_bridge.msgs.typestore import jazzy_typestore
+from tp_policy_node.pipeline.config import MainJobConfig, quick_config
+from tp_policy_node.pipeline.main_job import MainJob
+from tp_policy_node.pipeline.report import write_report
+from tp_policy_node.pipeline.stages import PipelineError
+from tp_policy_node.train.config import deep_merge
+from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dict
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--spec", default="cell_sim", help="cell spec YAML or built-in name")
-    args = parser.parse_args()
-    spec = load_cell_spec(args.spec)
-    store = jazzy_typestore()
-    tp_types = sorted(t for t in store.types if t.startswith("tp_msgs/"))
-    print(f"cell spec {spec.name}: state {list(spec.state_names)} (D = {spec.state_dim}), "
-          f"cameras {[c.name for c in spec.policy_cameras]}, H = {spec.windows.horizon}, o = {spec.windows.overlap}")
-    print(f"tp_msgs types registered in the Jazzy type store: {tp_types}")
-    print("pipeline stages (demos, conversion, training, evaluation, report) are not built yet")
+def load_config(args: argparse.Namespace) -> MainJobConfig:
+    base = quick_config() if args.quick else MainJobConfig()
+    if not args.config:
+        return base
+    user = read_mapping(args.config)
+    return from_dict(MainJobConfig, deep_merge(to_dict(base), user), source=args.config)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="the CI variant: tiny, checks the pipeline end to end")
+    p.add_argument("--out", help="output folder (default runs/demo, or runs/demo_quick with --quick)")
+    p.add_argument("--config", help="MainJobConfig YAML on top of the full (or --quick) job")
+    p.add_argument("--plan", action="store_true", help="print the stages that would run and exit")
+    args = p.parse_args(argv)
+    given = argv if argv is not None else sys.argv[1:]
+    command = " ".join(shlex.quote(a) for a in ["python", "tools/demo.py", *given])
+    try:
+        config = load_config(args)
+    except ConfigError as exc:
+        print(f"demo.py: config error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out or ("runs/demo_quick" if args.quick else "runs/demo"))
+    job = MainJob(config, out)
+    t0 = time.perf_counter()
+    try:
+        if args.plan:
+            jobs = job.plan()
+            print(f"finished: {', '.join(job.skipped) or 'nothing'}")
+            print("to run:   " + (", ".join(j.name for j in jobs) or "nothing"))
+            return 0
+        print(f"main job `{config.name}` into {out} ({config.cores} cores)", flush=True)
+        job.run(report=False)
+        report = write_report(job, command)
+    except PipelineError as exc:
+        print(f"demo.py: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("demo.py: interrupted; run the same command again to continue", file=sys.stderr)
+        return 130
+    print(f"done in {time.perf_counter() - t0:.0f} s; report: {report}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: policy core + bridge core + simulated cell in lockstep (tools/evaluate.py)."""

@@ -1,0 +1,206 @@
+"""Closed-loop evaluation of a checkpoint over held-out scenes, in parallel processes, summarised as JSON.
+
+    report = evaluate("runs/train/tp", EvalConfig(episodes=50, nfe=10, workers=2), out_dir="runs/eval/tp")
+    report["summary"]["success_rate"]
+
+The checkpoint is loaded against the simulated cell's spec (a checkpoint for another cell is refused, naming the
+mismatch), the episode seeds are checked against the scenes it was trained on (refused if they overlap), and
+each worker process loads the policy once and runs its share of the episodes (one torch thread each, so two
+workers use two cores without contention). Results do not depend on the worker count, except through the
+measured latency (`latency: wall | cpu`); `latency: fixed` makes them exactly reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from tp_policy_node.evaluation.config import EvalConfig
+from tp_policy_node.evaluation.episode import EpisodeResult, run_episode
+from tp_policy_node.evaluation.machine import machine_info
+from tp_policy_node.evaluation.seeds import check_held_out, checkpoint_demo_seeds
+from tp_policy_node.evaluation.video import contact_sheet, write_png
+from tp_wam_bridge.cell_spec import CellSpec, load_cell_spec
+from tp_wam_bridge.config_io import save_json, to_dict
+from tp_wam_bridge.control.config import BridgeConfig, load_bridge_config
+from tp_wam_bridge.sim.config import SimCellConfig
+from tp_wam_bridge.sim.scene import PHASES
+
+
+def load_policy(ckpt, spec: CellSpec, threads: int = 1):
+    """The checkpoint as a Policy for `spec` (CheckpointError naming any mismatch)."""
+    import torch
+
+    from tp_policy_node.policy.policy import Policy
+
+    torch.set_num_threads(threads)
+    return Policy.from_checkpoint(ckpt, device="cpu", expected_spec=spec, threads=threads)
+
+
+# ------------------------------------------------------------------------------------------ worker processes
+_WORKER: dict = {}
+
+
+def _init_worker(ckpt: str, spec: CellSpec, threads: int) -> None:
+    _WORKER["policy"] = load_policy(ckpt, spec, threads)
+    _WORKER["spec"] = spec
+
+
+def _run_job(job: tuple) -> EpisodeResult:
+    index, seed, config, sim_config, bridge_config, video, keep = job
+    return run_episode(_WORKER["policy"], _WORKER["spec"], index, seed, config, sim_config, bridge_config, video, keep)
+
+
+def _video_path(out_dir: Path | None, index: int, seed: int) -> str | None:
+    return None if out_dir is None else str(out_dir / "videos" / f"episode_{index:03d}_seed_{seed}.mp4")
+
+
+def run_episodes(ckpt, spec: CellSpec, config: EvalConfig, sim_config: SimCellConfig, bridge_config: BridgeConfig,
+                 out_dir: Path | None = None, progress: Callable[[EpisodeResult, int, int], None] | None = None,
+                 policy=None) -> list[EpisodeResult]:
+    seeds = config.episode_seeds()
+    jobs = []
+    for i, s in enumerate(seeds):
+        video = _video_path(out_dir, i, s) if i in config.videos else None
+        keep = config.contact_sheet_episode == i
+        jobs.append((i, s, config, sim_config, bridge_config, video, keep))
+    results: list[EpisodeResult] = []
+    if config.workers <= 1:
+        if policy is None:
+            policy = load_policy(ckpt, spec, config.threads)
+        _WORKER.update(policy=policy, spec=spec)
+        for job in jobs:
+            results.append(_run_job(job))
+            if progress:
+                progress(results[-1], len(results), len(jobs))
+        return results
+    ctx = mp.get_context("spawn")  # torch's thread pools do not survive fork
+    with ProcessPoolExecutor(max_workers=min(config.workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
+                             initargs=(str(ckpt), spec, config.threads)) as pool:
+        futures = [pool.submit(_run_job, job) for job in jobs]
+        for fut in futures:
+            results.append(fut.result())
+            if progress:
+                progress(results[-1], len(results), len(jobs))
+    return results
+
+
+# ------------------------------------------------------------------------------------------ summary
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _stats(values) -> dict:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    if v.size == 0:
+        return {"count": 0, "mean": None, "median": None, "p95": None, "max": None}
+    return {"count": int(v.size), "mean": float(v.mean()), "median": float(np.median(v)),
+            "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def summarize(results: list[EpisodeResult]) -> dict:
+    n = len(results)
+    wins = sum(r.success for r in results)
+    lo, hi = wilson_interval(wins, n)
+    reached = Counter()
+    for r in results:
+        for p in PHASES[1 : r.phase_index + 1]:
+            reached[p] += 1
+    cat = lambda key: [x for r in results for x in getattr(r, key)]  # noqa: E731
+    return {
+        "episodes": n,
+        "successes": wins,
+        "success_rate": wins / n if n else 0.0,
+        "success_ci95": [lo, hi],
+        "phase_reached_rate": {p: reached[p] / n for p in PHASES[1:]},
+        "final_phase_counts": dict(Counter(r.phase for r in results)),
+        "end_reasons": dict(Counter(r.end_reason.split(":")[0] for r in results)),
+        "errors": sum(r.error is not None for r in results),
+        "time_to_success_s": _stats([r.time_to_success_s for r in results if r.success]),
+        "episode_s": _stats([r.duration_s for r in results]),
+        "latency_ms": _stats(cat("latency_ms")),
+        "latency_cpu_ms": _stats(cat("latency_cpu_ms")),
+        "delivery_delay_ms": _stats(cat("delivery_delay_ms")),
+        "chunks": sum(r.chunks for r in results),
+        "chunks_rejected": sum(r.chunks_rejected for r in results),
+        "rejected_by_kind": dict(sum((Counter(r.rejected_by_kind) for r in results), Counter())),
+        "transport_ee": _stats(cat("transport_ee")),
+        "straightness_ee": _stats(cat("straightness_ee")),
+        "transport_joint_normalized": _stats(cat("transport_joint")),
+        "straightness_joint_normalized": _stats(cat("straightness_joint")),
+        "wall_s": float(sum(r.wall_s for r in results)),
+        "cpu_s": float(sum(r.cpu_s for r in results)),
+        "sim_s": float(sum(r.duration_s for r in results)),
+    }
+
+
+def evaluate(
+    ckpt,
+    config: EvalConfig,
+    spec: CellSpec | str = "cell_sim",
+    sim_config: SimCellConfig | None = None,
+    bridge_config: BridgeConfig | None = None,
+    out_dir: str | os.PathLike | None = None,
+    progress: Callable[[EpisodeResult, int, int], None] | None = None,
+    policy=None,
+) -> dict:
+    """Evaluate a checkpoint closed-loop; returns the JSON-able report (also written to out_dir/eval.json).
+
+    Raises CheckpointError for a checkpoint that does not fit the cell and HeldOutError for seeds it saw.
+    """
+    spec = load_cell_spec(spec) if isinstance(spec, str) else spec
+    sim_config = sim_config or SimCellConfig()
+    bridge_config = bridge_config or load_bridge_config()
+    policy = policy or load_policy(ckpt, spec, config.threads)  # refuses a mismatching checkpoint up front
+    seeds = config.episode_seeds()
+    seed_check = check_held_out(seeds, checkpoint_demo_seeds(policy.meta), config.allow_demo_seeds)
+    out = Path(out_dir) if out_dir is not None else None
+    wall0 = time.perf_counter()
+    results = run_episodes(ckpt, spec, config, sim_config, bridge_config, out, progress,
+                           policy=policy if config.workers <= 1 else None)
+    meta = policy.meta
+    report = {
+        "checkpoint": {
+            "path": str(ckpt),
+            "method": policy.method,
+            "step": meta.get("step"),
+            "preset": (meta.get("train") or {}).get("preset"),
+            "parameters": meta.get("parameter_counts"),
+            "dataset": (meta.get("dataset") or {}).get("path"),
+        },
+        "config": to_dict(config),
+        "nfe": config.nfe if config.nfe is not None else policy.model.method.default_nfe,
+        "sampler": config.sampler or policy.config.inference.sampler or policy.model.method.default_sampler,
+        "seeds": {"first": seeds[0], "last": seeds[-1], "demo_seeds_known": len(seed_check.demo_seeds.seeds),
+                  "overlap": list(seed_check.overlap), "notes": list(seed_check.notes)},
+        "summary": summarize(results),
+        "wall_s": time.perf_counter() - wall0,
+        "machine": machine_info(),
+        "episodes": [r.to_json() for r in results],
+    }
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        sheet = next((r for r in results if r.contact_frames), None)
+        if sheet is not None:
+            title = (f"{policy.method} nfe {report['nfe']} - episode {sheet.index} (seed {sheet.seed}): "
+                     f"{'success' if sheet.success else 'failure'}, phase {sheet.phase}")
+            path = write_png(out / "contact_sheet.png", contact_sheet(sheet.contact_frames, title))
+            report["contact_sheet"] = str(path)
+        save_json(report, out / "eval.json")
+    report["_results"] = results  # in-process callers (the report's contact sheet) get the frames too
+    return report

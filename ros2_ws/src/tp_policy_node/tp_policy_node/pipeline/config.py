@@ -1,0 +1,138 @@
+"""The main job's configuration: demos, conversion, training of each method, the closed-loop evaluation plan.
+
+`MainJobConfig()` is the full main job (tools/demo.py); `quick_config()` the CI variant (--quick). A YAML file
+names only what differs (`tools/demo.py --config my.yaml`); the resolved configuration is saved as
+`<out>/main_job.yaml` and each stage's part of it goes into the stage's fingerprint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from tp_policy_node.evaluation.config import EvalConfig
+from tp_wam_bridge.config_io import ConfigError
+
+METHODS = ("temporal", "cfm", "ddpm")
+METHOD_LABELS = {"temporal": "TP", "cfm": "CFM", "ddpm": "DDPM"}
+
+
+@dataclass(frozen=True)
+class DemosConfig:
+    episodes: int = 40
+    style: Literal["ph", "mh"] = "ph"
+    seed: int = 0  # scene seed of the first demo (then +1, ...; failed episodes are skipped)
+    workers: int = 2
+
+    def validate(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError("episodes", f"must be >= 1, got {self.episodes}")
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    preset: str = "cpu"
+    methods: tuple[str, ...] = METHODS
+    steps: int = 1500
+    batch_size: int = 64
+    seed: int = 0
+    time_limit_s: float | None = None  # per run: stop early with a checkpoint (the cosine schedule spans steps)
+    set: dict[str, Any] = field(default_factory=dict)  # train.py --set KEY=VALUE for every method
+    method_set: dict[str, dict[str, Any]] = field(default_factory=dict)  # per method: {temporal: {KEY: VALUE}}
+
+    def validate(self) -> None:
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or not self.methods:
+            raise ConfigError("methods", f"unknown methods {bad} (choose from {list(METHODS)})")
+        bad = [m for m in self.method_set if m not in METHODS]
+        if bad:
+            raise ConfigError("method_set", f"unknown methods {bad}")
+        if self.steps < 1 or self.batch_size < 1:
+            raise ConfigError("steps", "steps and batch_size must be >= 1")
+
+    def overrides(self, method: str) -> dict[str, Any]:
+        return {**self.set, **self.method_set.get(method, {})}
+
+
+@dataclass(frozen=True)
+class EvalRun:
+    """One closed-loop evaluation: a method's checkpoint at one NFE / sampler on `episodes` held-out scenes."""
+
+    method: str
+    nfe: int
+    episodes: int
+    sampler: str | None = None
+    noise_scale: float | None = None
+    videos: tuple[int, ...] = ()  # episode indices recorded as mp4
+    contact_sheet: bool = False
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError("method", f"unknown method {self.method!r} (choose from {list(METHODS)})")
+        if self.nfe < 1 or self.episodes < 1:
+            raise ConfigError("nfe", "nfe and episodes must be >= 1")
+
+    @property
+    def name(self) -> str:
+        parts = [self.method, f"nfe{self.nfe}"]
+        if self.sampler:
+            parts.append(self.sampler)
+        if self.noise_scale is not None:
+            parts.append(f"s{self.noise_scale:g}")
+        return "_".join(parts)
+
+
+def _default_runs() -> tuple[EvalRun, ...]:
+    main = (
+        EvalRun("temporal", 10, 30, videos=(0,), contact_sheet=True),
+        EvalRun("cfm", 10, 20, videos=(0,)),
+        EvalRun("ddpm", 100, 20, sampler="ddpm", videos=(0,)),
+    )
+    sweep = tuple(EvalRun(m, n, 10) for m in ("temporal", "cfm") for n in (1, 2, 4))
+    sweep += tuple(EvalRun("ddpm", n, 10, sampler="ddim") for n in (2, 4, 10))
+    return main + sweep
+
+
+@dataclass(frozen=True)
+class MainJobConfig:
+    name: str = "full"
+    spec: str = "cell_sim"
+    demos: DemosConfig = field(default_factory=DemosConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0))
+    runs: tuple[EvalRun, ...] = field(default_factory=_default_runs)
+    cores: int = 2  # jobs run side by side on this many cores (one core each)
+    headline: tuple[str, int] = ("temporal", 10)  # the run the report's target refers to
+    target_success: float = 0.8
+
+    def validate(self) -> None:
+        if self.cores < 1:
+            raise ConfigError("cores", f"must be >= 1, got {self.cores}")
+        missing = sorted({r.method for r in self.runs} - set(self.training.methods))
+        if missing:
+            raise ConfigError("runs", f"evaluations of methods {missing} that training.methods does not train")
+        names = [r.name for r in self.runs]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ConfigError("runs", f"duplicate evaluation runs {dup}")
+
+
+def quick_config() -> MainJobConfig:
+    """The CI variant: a handful of demos, a few training steps, short episodes. Checks that the pipeline runs
+    and writes its report, not that the policies succeed."""
+    return MainJobConfig(
+        name="quick",
+        demos=DemosConfig(episodes=3),
+        training=TrainingConfig(steps=30, batch_size=16, set={"val_every": 30, "ckpt_every": 30, "log_every": 5}),
+        eval=dataclasses.replace(EvalConfig(latency="cpu"), max_episode_s=4.0,
+                                 contact_sheet_times_s=(0.0, 1.0, 2.0, 3.0)),
+        runs=(
+            EvalRun("temporal", 10, 2, videos=(0,), contact_sheet=True),
+            EvalRun("temporal", 2, 1),
+            EvalRun("cfm", 10, 1),
+            EvalRun("cfm", 2, 1),
+            EvalRun("ddpm", 100, 1, sampler="ddpm"),
+            EvalRun("ddpm", 4, 1, sampler="ddim"),
+        ),
+    )

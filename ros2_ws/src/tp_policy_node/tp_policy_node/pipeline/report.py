@@ -1,0 +1,332 @@
+"""The main job's report: report/report.md and its PNG plots, from the stages' artifacts and markers.
+
+Everything in it is read back from files the stages wrote (eval.json, training logs, demos.json, the dataset
+summary, the completion markers with their timings), so a resumed run reports the stages it skipped too.
+Plots: success vs NFE (every method), loss curves, and the contact sheet of camera frames of the headline run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from tp_policy_node.evaluation.machine import machine_info
+from tp_policy_node.pipeline.config import METHOD_LABELS
+from tp_wam_bridge.config_io import atomic_write_text
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _fmt(x, digits: int = 2, unit: str = "") -> str:
+    if x is None:
+        return "-"
+    return f"{x:.{digits}f}{unit}"
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def _savefig(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name(f".{path.stem}.partial.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_success_vs_nfe(rows: list[dict], path: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for method in ("temporal", "cfm", "ddpm"):
+        pts = sorted((r["nfe"], r["success_rate"], r["ci"]) for r in rows if r["method"] == method)
+        if not pts:
+            continue
+        x = [p[0] for p in pts]
+        y = [100 * p[1] for p in pts]
+        err = [[100 * (p[1] - p[2][0]) for p in pts], [100 * (p[2][1] - p[1]) for p in pts]]
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=METHOD_LABELS[method])
+    ax.set_xscale("log")
+    ax.set_xlabel("NFE (network evaluations per chunk)")
+    ax.set_ylabel("success rate [%] (95% interval)")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    ax.set_title("Closed-loop success vs NFE (held-out scenes)")
+    fig.tight_layout()
+    _savefig(fig, path)
+    return path
+
+
+def read_train_log(run_dir: Path) -> list[dict]:
+    path = run_dir / "log.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def plot_losses(logs: dict[str, list[dict]], path: Path) -> Path:
+    plt = _plt()
+    fig, axes = plt.subplots(1, max(1, len(logs)), figsize=(4.2 * max(1, len(logs)), 3.6), squeeze=False)
+    for ax, (method, rows) in zip(axes[0], logs.items()):
+        tr = [(int(r["step"]), float(r["loss"])) for r in rows if r.get("loss")]
+        va = [(int(r["step"]), float(r["val_loss"])) for r in rows if r.get("val_loss")]
+        if tr:
+            ax.plot(*zip(*tr), lw=1, label="train")
+        if va:
+            ax.plot(*zip(*va), "o-", ms=3, label="validation (EMA)")
+        ax.set_yscale("log")
+        ax.set_xlabel("step")
+        ax.set_title(f"{METHOD_LABELS.get(method, method)} loss")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    _savefig(fig, path)
+    return path
+
+
+def _run_rows(job) -> list[dict]:
+    rows = []
+    for run in job.config.runs:
+        ev = _read_json(job.eval_dir(run.name) / "eval.json")
+        if ev is None:
+            continue
+        s = ev["summary"]
+        rows.append({
+            "run": run, "name": run.name, "method": run.method, "nfe": ev["nfe"], "sampler": ev["sampler"],
+            "episodes": s["episodes"], "successes": s["successes"], "success_rate": s["success_rate"],
+            "ci": s["success_ci95"], "phases": s["phase_reached_rate"], "tts": s["time_to_success_s"]["mean"],
+            "lat": s["latency_ms"], "lat_cpu": s["latency_cpu_ms"], "delay": s["delivery_delay_ms"],
+            "transport": s["transport_ee"]["mean"], "straight": s["straightness_ee"]["mean"],
+            "transport_j": s["transport_joint_normalized"]["mean"],
+            "straight_j": s["straightness_joint_normalized"]["mean"],
+            "rejected": s["chunks_rejected"], "chunks": s["chunks"], "eval": ev,
+            "seeds": ev["seeds"], "dir": job.eval_dir(run.name),
+        })
+    return rows
+
+
+def _stage_rows(job) -> list[tuple[str, float, float]]:
+    out = []
+    for marker in sorted(job.store.dir.glob("*.json")) if job.store.dir.is_dir() else []:
+        rec = _read_json(marker)
+        if rec is None:
+            continue
+        info = rec.get("info", {})
+        out.append((rec["name"], float(info.get("wall_s", 0.0)), float(info.get("cpu_s", 0.0))))
+    order = ["demos", "dataset"] + [f"train_{m}" for m in job.config.training.methods]
+    out.sort(key=lambda r: (order.index(r[0]) if r[0] in order else len(order), r[0]))
+    return out
+
+
+def write_report(job, command: str | None = None) -> Path:
+    """Write <out>/report/report.md and its plots; returns the report's path."""
+    cfg = job.config
+    rdir = job.out / "report"
+    rdir.mkdir(parents=True, exist_ok=True)
+    rows = _run_rows(job)
+    demos = _read_json(job.demos_dir / "demos.json") or {}
+    conv = _read_json(job.dataset.with_suffix(".summary.json")) or {}
+    logs = {m: read_train_log(job.train_dir(m)) for m in cfg.training.methods}
+    machine = machine_info()
+    command = command or " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]])
+    lines: list[str] = []
+    add = lines.append
+
+    add(f"# Main job report: `{cfg.name}`")
+    add("")
+    add(f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `{command}` in `{job.out}`.")
+    add(f"Machine: {machine['cpu']}, {machine['cores']} cores, load average {machine['load_average']} at report "
+        f"time; commit {machine['git']['commit']}{' (uncommitted changes)' if machine['git']['dirty'] else ''}.")
+    add("Versions: " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items()) + ".")
+    add("")
+
+    # ------------------------------------------------------------------ headline
+    head = next((r for r in rows if (r["method"], r["nfe"]) == tuple(cfg.headline) and not r["run"].sampler), None)
+    if head is not None:
+        ok = head["success_rate"] >= cfg.target_success
+        lo, hi = head["ci"]
+        add(f"**{METHOD_LABELS[head['method']]} at {head['nfe']} NFE: {head['successes']}/{head['episodes']} "
+            f"held-out episodes succeeded ({_pct(head['success_rate'])}, 95% interval {_pct(lo)}-{_pct(hi)}); "
+            f"target >= {_pct(cfg.target_success)}: {'met' if ok else 'NOT met'}.**")
+        if cfg.name == "quick":
+            add("")
+            add("This is the `--quick` variant (a few demos, a few training steps): it checks that the pipeline "
+                "runs end to end; its success rates mean nothing.")
+        add("")
+
+    # ------------------------------------------------------------------ what was run
+    add("## What was run")
+    add("")
+    skipped = demos.get("skipped", [])
+    add(f"- **Demos**: {demos.get('written', '?')} scripted-teleoperator demos, style `{cfg.demos.style}`, scene "
+        f"seeds {demos.get('first_seed', cfg.demos.seed)}.. ({len(skipped)} unsuccessful attempts skipped), "
+        f"{_fmt(demos.get('sim_s'), 0)} s simulated; ROS 2 bags (MCAP) in `demos/`.")
+    totals = conv.get("totals", {})
+    add(f"- **Dataset**: `data/demos.hdf5`, {totals.get('demos', '?')} demos, {totals.get('ticks', '?')} ticks on "
+        f"the {cfg.spec} spec's policy grid (tools/convert_bags.py).")
+    t = cfg.training
+    for m in t.methods:
+        meta = _latest_meta(job.train_dir(m))
+        params = (meta or {}).get("parameter_counts", {})
+        rows_m = logs.get(m) or []
+        last = rows_m[-1] if rows_m else {}
+        val = next((r["val_loss"] for r in reversed(rows_m) if r.get("val_loss")), None)
+        add(f"- **Training {METHOD_LABELS[m]}** (`train/{m}`): preset `{t.preset}`, "
+            f"{_fmt(params.get('total', 0) / 1e6 if params else None, 2)}M parameters, {t.steps} steps of batch "
+            f"{t.batch_size}, seed {t.seed}, overrides {t.overrides(m) or 'none'}; final train loss "
+            f"{_fmt(_float(last.get('loss')), 4)}, validation loss {_fmt(_float(val), 4)}.")
+    e = cfg.eval
+    seeds = rows[0]["seeds"] if rows else {}
+    add(f"- **Closed-loop evaluation** (tools/evaluate.py): policy core + bridge core (POLICY, chunk executor) + "
+        f"simulated cell in lockstep; held-out scene seeds from {e.seed} (demo seeds "
+        f"{demos.get('first_seed', cfg.demos.seed)}..; overlap refused, {seeds.get('demo_seeds_known', '?')} demo "
+        f"seeds traced); replan `{e.replan}` (K from the checkpoint), latency `{e.latency}` "
+        f"(chunks reach the bridge after the measured {'CPU' if e.latency == 'cpu' else e.latency} time of "
+        f"their tick), episodes end {e.success_hold_s} s after the mug hangs or at {e.max_episode_s} s; bridge "
+        f"stale-chunk timeout {e.resolved_chunk_timeout_s(0.5)} s.")
+    add("")
+
+    # ------------------------------------------------------------------ success
+    add("## Success")
+    add("")
+    add("| method | NFE | sampler | episodes | success (95% interval) | grasped | carried | aligned | hung | "
+        "time to success [s] | chunks rejected |")
+    add("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        p = r["phases"]
+        lo, hi = r["ci"]
+        add(f"| {METHOD_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {r['episodes']} | "
+            f"{_pct(r['success_rate'])} ({_pct(lo)}-{_pct(hi)}) | {_pct(p.get('grasped'))} | "
+            f"{_pct(p.get('carried'))} | {_pct(p.get('aligned'))} | {_pct(p.get('hung'))} | {_fmt(r['tts'], 1)} | "
+            f"{r['rejected']}/{r['chunks']} |")
+    add("")
+    if rows:
+        plot_success_vs_nfe(rows, rdir / "success_vs_nfe.png")
+        add("![success vs NFE](success_vs_nfe.png)")
+        add("")
+
+    # ------------------------------------------------------------------ transport
+    add("## Transport cost and straightness")
+    add("")
+    add("Per generated chunk, over its integration trajectory x_0..x_N (method.md): end-effector transport cost J "
+        "(Eq. 7, r = 0.1 m, summed over the 16 chunk steps) and straightness J / chord (Eq. 8), and the same path "
+        "length in normalized joint space; means over every chunk of the evaluation.")
+    add("")
+    add("| method | NFE | sampler | transport EE | straightness EE | transport joint (normalized) | "
+        "straightness joint |")
+    add("|---|---|---|---|---|---|---|")
+    for r in rows:
+        add(f"| {METHOD_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {_fmt(r['transport'], 2)} | "
+            f"{_fmt(r['straight'], 3)} | {_fmt(r['transport_j'], 1)} | {_fmt(r['straight_j'], 3)} |")
+    add("")
+
+    # ------------------------------------------------------------------ latency
+    add("## Latency")
+    add("")
+    add("Per policy step (observation build + inference, one torch thread), measured in the evaluation on this "
+        "machine; `delay` is observation stamp -> chunk handed to the bridge in simulated time (what the executor "
+        "saw).")
+    add("")
+    add("| method | NFE | sampler | steps | wall median / p95 [ms] | CPU median / p95 [ms] | delay median [ms] |")
+    add("|---|---|---|---|---|---|---|")
+    for r in rows:
+        add(f"| {METHOD_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {r['lat']['count']} | "
+            f"{_fmt(r['lat']['median'], 1)} / {_fmt(r['lat']['p95'], 1)} | {_fmt(r['lat_cpu']['median'], 1)} / "
+            f"{_fmt(r['lat_cpu']['p95'], 1)} | {_fmt(r['delay']['median'], 1)} |")
+    add("")
+
+    # ------------------------------------------------------------------ training
+    if any(logs.values()):
+        plot_losses({m: v for m, v in logs.items() if v}, rdir / "loss_curves.png")
+        add("## Training")
+        add("")
+        add("![loss curves](loss_curves.png)")
+        add("")
+
+    # ------------------------------------------------------------------ frames
+    sheet_row = next((r for r in rows if r["run"].contact_sheet and (r["dir"] / "contact_sheet.png").is_file()), None)
+    if sheet_row is not None:
+        shutil.copyfile(sheet_row["dir"] / "contact_sheet.png", rdir / "contact_sheet.png")
+        add("## Camera frames")
+        add("")
+        add(f"Both cameras at native size during episode 0 of `{sheet_row['name']}` (what the policy saw, before "
+            f"its resize):")
+        add("")
+        add("![contact sheet](contact_sheet.png)")
+        add("")
+        videos = sorted(p.relative_to(job.out) for r in rows for p in (r["dir"] / "videos").glob("*.mp4"))
+        if videos:
+            add("Videos (both cameras side by side): " + ", ".join(f"`{v}`" for v in videos) + ".")
+            add("")
+
+    # ------------------------------------------------------------------ timings
+    add("## Stage timings")
+    add("")
+    add("Wall time and CPU time (user + system of the stage's processes) as measured when each stage ran; stages "
+        f"run as one-core jobs, {cfg.cores} side by side. On a machine shared with other work, wall time "
+        "exceeds CPU time / cores.")
+    add("")
+    add("| stage | wall [s] | CPU [s] |")
+    add("|---|---|---|")
+    stages = _stage_rows(job)
+    for name, wall, cpu in stages:
+        add(f"| {name} | {wall:.1f} | {cpu:.1f} |")
+    add(f"| **sum** | {sum(s[1] for s in stages):.1f} | {sum(s[2] for s in stages):.1f} |")
+    timings = _read_json(job.out / "timings.json") or {}
+    inv = timings.get("invocations", [])
+    if inv:
+        add("")
+        add("Invocations of the main job in this folder (wall time from start to the last stage, the report "
+            "excluded): " + "; ".join(f"{i['started_utc']}: {i['wall_s']:.0f} s, {len(i['jobs'])} stages run, "
+                                      f"{len(i['skipped'])} skipped" for i in inv) + ".")
+    add("")
+    add("## Reproduce")
+    add("")
+    add("```bash")
+    add(command)
+    add("```")
+    add("")
+    add("Configuration: `main_job.yaml`; per-stage commands: `stages/*.json` (`info.command`); logs: `logs/`.")
+    add("")
+    path = rdir / "report.md"
+    atomic_write_text(path, "\n".join(lines))
+    return path
+
+
+def _float(x):
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return None
+
+
+def _latest_meta(run_dir: Path) -> dict | None:
+    latest = run_dir / "checkpoints" / "LATEST"
+    try:
+        name = latest.read_text().strip()
+    except OSError:
+        return None
+    return _read_json(run_dir / "checkpoints" / name / "policy.json")

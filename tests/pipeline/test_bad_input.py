@@ -1,0 +1,106 @@
+"""Bad input to the pipeline's tools and parts: clear errors naming the file, never a traceback or silent use."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import pytest
+
+from tp_policy_node.pipeline.config import EvalRun, MainJobConfig, TrainingConfig
+from tp_policy_node.pipeline.jobs import Job, run_jobs
+from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
+from tp_wam_bridge.config_io import ConfigError
+
+
+def test_train_tool_names_a_corrupt_dataset(quick_run, tmp_path, tool):
+    data = (quick_run[0] / "data" / "demos.hdf5").read_bytes()
+    bad = tmp_path / "truncated.hdf5"
+    bad.write_bytes(data[: len(data) // 3])
+    proc = tool("train.py", "--data", str(bad), "--out", str(tmp_path / "run"), "--steps", "1")
+    assert proc.returncode == 2
+    assert f"train.py: {bad}: not a readable HDF5 file" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_train_tool_names_a_missing_dataset(tmp_path, tool):
+    missing = tmp_path / "nowhere.hdf5"
+    proc = tool("train.py", "--data", str(missing), "--out", str(tmp_path / "run"), "--steps", "1")
+    assert proc.returncode == 2
+    assert f"{missing}: dataset file does not exist" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_stage_marker_detects_a_modified_artifact(tmp_path):
+    store = StageStore(tmp_path)
+    art = tmp_path / "artifact.bin"
+    art.write_bytes(b"complete artifact")
+    fp = fingerprint("x", 1)
+    assert store.status("x", fp) == "todo"
+    store.mark("x", fp, art, {"wall_s": 1.0})
+    assert store.status("x", fp) == "done"
+    assert store.status("x", fingerprint("x", 2)) == "stale"
+    art.write_bytes(b"complete artifacT")  # same size, other content
+    with pytest.raises(PipelineError, match="artifact.bin differs from what the stage wrote"):
+        store.status("x", fp)
+    store.marker_path("x").write_text('{"name": "x", "fingerp')  # a marker cut short counts as not finished
+    assert store.status("x", fp) == "todo"
+
+
+def test_folder_marker_without_content_hash_still_sees_a_truncated_file(tmp_path):
+    store = StageStore(tmp_path)
+    folder = tmp_path / "bags"
+    (folder / "a").mkdir(parents=True)
+    (folder / "a" / "a.mcap").write_bytes(b"x" * 1000)
+    store.mark("bags", "f", folder, {}, content_digest=False)
+    assert json.loads(store.marker_path("bags").read_text())["artifact"] == "bags"  # relative: the folder moves
+    assert store.status("bags", "f") == "done"
+    (folder / "a" / "a.mcap").write_bytes(b"x" * 10)
+    with pytest.raises(PipelineError, match="modified or is corrupt"):
+        store.status("bags", "f")
+
+
+def test_main_job_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match="runs"):
+        MainJobConfig(training=TrainingConfig(methods=("temporal",)), runs=(EvalRun("cfm", 10, 5),)).validate()
+    with pytest.raises(ConfigError, match="methods"):
+        TrainingConfig(methods=("gan",)).validate()
+
+
+def test_demo_tool_rejects_unknown_config_keys(tmp_path, tool):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("training: {stepz: 10}\n")
+    proc = tool("demo.py", "--quick", "--config", str(cfg), "--out", str(tmp_path / "o"), "--plan")
+    assert proc.returncode == 2 and "training.stepz" in proc.stderr
+
+
+def _py(code: str) -> list[str]:
+    return [sys.executable, "-c", code]
+
+
+def test_scheduler_respects_dependencies_and_cores_and_measures_cpu(tmp_path):
+    busy = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\n"
+    stamp = "import time, sys\nopen(sys.argv[1], 'a').write(f'{{time.time()}}\\n')\n"
+    jobs = [
+        Job("a", _py(busy + stamp.format()) + [str(tmp_path / "a")], tmp_path / "a.log"),
+        Job("b", _py(busy + stamp.format()) + [str(tmp_path / "b")], tmp_path / "b.log"),
+        Job("c", _py(stamp.format()) + [str(tmp_path / "c")], tmp_path / "c.log", deps=("a", "b")),
+    ]
+    t0 = time.time()
+    run_jobs(jobs, slots=2, echo=lambda m: None)
+    ends = {n: float((tmp_path / n).read_text()) for n in "abc"}
+    assert ends["c"] >= max(ends["a"], ends["b"])  # c waited for both
+    assert all(j.returncode == 0 for j in jobs)
+    assert jobs[0].cpu_s >= 0.25 and jobs[1].cpu_s >= 0.25  # the child's own CPU time, from wait4
+    assert ends["a"] - t0 < 30
+
+
+def test_scheduler_stops_at_a_failed_job_and_shows_its_log(tmp_path):
+    ran = tmp_path / "ran"
+    jobs = [
+        Job("bad", _py("import sys; print('something broke'); sys.exit(3)"), tmp_path / "bad.log"),
+        Job("after", _py(f"open({str(ran)!r}, 'w')"), tmp_path / "after.log", deps=("bad",)),
+    ]
+    with pytest.raises(PipelineError, match=r"job 'bad' failed with exit status 3(.|\n)*something broke"):
+        run_jobs(jobs, slots=1, echo=lambda m: None)
+    assert not ran.exists()

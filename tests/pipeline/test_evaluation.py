@@ -1,0 +1,121 @@
+"""Closed-loop evaluation: latency really delays chunks, only held-out scenes, mismatching checkpoints refused.
+
+Uses the quick run's Temporal Policy checkpoint (real weights, real bridge core, real simulated cell).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from tp_policy_node.checkpoint import CheckpointError
+from tp_policy_node.evaluation.config import EvalConfig
+from tp_policy_node.evaluation.episode import run_episode
+from tp_policy_node.evaluation.runner import evaluate, load_policy
+from tp_policy_node.evaluation.seeds import HeldOutError, checkpoint_demo_seeds, dataset_seeds
+from tp_wam_bridge.cell_spec import load_cell_spec
+from tp_wam_bridge.control.config import load_bridge_config
+from tp_wam_bridge.modes import Mode
+from tp_wam_bridge.sim.config import SimCellConfig
+from tp_wam_bridge.sim.lockstep import RunObserver
+
+
+@pytest.fixture(scope="module")
+def tp_ckpt(quick_run):
+    return quick_run[0] / "train" / "temporal"
+
+
+@pytest.fixture(scope="module")
+def policy(tp_ckpt, sim_spec):
+    torch.set_num_threads(1)
+    return load_policy(tp_ckpt, sim_spec)
+
+
+class ExecutorProbe(RunObserver):
+    """Per control cycle: the bridge's mode, and when the executor first played each chunk (with its fields)."""
+
+    def __init__(self, bridge):
+        self.bridge = bridge
+        self.first_seen: dict[int, tuple[float, float, float]] = {}  # seq -> (t, chunk stamp, latency field)
+        self.first_policy_s: float | None = None
+
+    def on_command(self, state, command):
+        cur = self.bridge.executor.current
+        if cur is not None and cur.chunk.sequence not in self.first_seen:
+            self.first_seen[cur.chunk.sequence] = (state.t_s, cur.chunk.stamp_s, cur.chunk.inference_latency_s)
+        if self.bridge.mode == Mode.POLICY and self.first_policy_s is None:
+            self.first_policy_s = state.t_s
+
+
+def _run_with_probe(policy, spec, config):
+    probes = []
+
+    def observers(cell, bridge):
+        probes.append(ExecutorProbe(bridge))
+        return probes
+
+    result = run_episode(policy, spec, 0, 100_000, config, SimCellConfig(), load_bridge_config(),
+                         extra_observers=observers)
+    return result, probes[0]
+
+
+@pytest.mark.parametrize("latency_s", [0.25, 0.07])
+def test_chunk_reaches_the_executor_only_after_its_inference_latency(policy, sim_spec, latency_s):
+    cfg = EvalConfig(episodes=1, max_episode_s=2.0, latency="fixed", fixed_latency_s=latency_s, replan="tick",
+                     transport_every=0, contact_sheet_episode=None)
+    result, probe = _run_with_probe(policy, sim_spec, cfg)
+    assert result.chunks >= 5 and len(probe.first_seen) >= 5
+    delay = cfg.tick_offset_s + latency_s  # the tick runs one cycle after the grid tick, then inference
+    np.testing.assert_allclose(np.asarray(result.delivery_delay_ms) / 1e3, delay, atol=1e-9)
+    for t_seen, stamp, latency_field in probe.first_seen.values():
+        assert abs(stamp * 10 - round(stamp * 10)) < 1e-6  # observations on the 10 Hz grid
+        assert latency_field == pytest.approx(delay, abs=1e-9)
+        # Adopted at the first control cycle at or after its delivery: never before, at most a cycle later.
+        assert stamp + delay - 1e-9 <= t_seen < stamp + delay + 0.002 + 1e-9
+    # The bridge holds until the first chunk arrives.
+    assert probe.first_policy_s >= delay - 1e-9
+    assert result.mode_changes[0].startswith(f"{probe.first_policy_s:.2f}s HOLD->POLICY")
+
+
+def test_measured_latency_delays_by_the_measured_time(policy, sim_spec):
+    cfg = EvalConfig(episodes=1, max_episode_s=1.5, latency="cpu", replan="tick", transport_every=0,
+                     contact_sheet_episode=None)
+    result, probe = _run_with_probe(policy, sim_spec, cfg)
+    delays = np.asarray(result.delivery_delay_ms)
+    cpu = np.asarray(result.latency_cpu_ms)
+    assert np.all(cpu > 1.0)  # a real network evaluation costs milliseconds
+    np.testing.assert_allclose(delays, cpu + 1e3 * cfg.tick_offset_s, rtol=1e-6)
+    first = min(probe.first_seen)
+    t_seen, stamp, latency_field = probe.first_seen[first]
+    assert latency_field == pytest.approx(cfg.tick_offset_s + cpu[0] / 1e3, rel=1e-6)
+    assert t_seen >= stamp + latency_field - 1e-9
+
+
+def test_demo_seeds_are_traced_and_refused(quick_run, tp_ckpt, policy):
+    out = quick_run[0]
+    assert dataset_seeds(out / "data" / "demos.hdf5").seeds == {0, 1, 2}
+    assert checkpoint_demo_seeds(policy.meta).seeds == {0, 1, 2}
+    with pytest.raises(HeldOutError, match=r"evaluation seeds \[1, 2\] are scenes the checkpoint"):
+        evaluate(tp_ckpt, EvalConfig(episodes=3, seed=1), policy=policy)
+    # The quick job's evaluations used held-out scenes only.
+    for ev in (out / "eval").glob("*/eval.json"):
+        seeds = {e["seed"] for e in json.loads(ev.read_text())["episodes"]}
+        assert seeds and not seeds & {0, 1, 2} and min(seeds) >= 100_000
+
+
+def test_checkpoint_for_another_cell_spec_is_refused_naming_the_mismatch(tp_ckpt, tmp_path, tool):
+    latest = (tp_ckpt / "checkpoints" / "LATEST").read_text().strip()
+    other = tmp_path / "other_cell"
+    shutil.copytree(tp_ckpt / "checkpoints" / latest, other)
+    meta = json.loads((other / "policy.json").read_text())
+    meta["cell_spec"]["cameras"][0]["policy_width"] = 64  # trained on another cell's front camera size
+    (other / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"camera front policy size 64x96 != 96x96"):
+        evaluate(other, EvalConfig(episodes=1), spec=load_cell_spec("cell_sim"))
+    proc = tool("evaluate.py", "--ckpt", str(other), "--episodes", "1")
+    assert proc.returncode == 2
+    assert "does not match cell spec 'wam_mug_hang_sim'" in proc.stderr and "64x96 != 96x96" in proc.stderr

@@ -1,0 +1,119 @@
+"""Interrupted main jobs: finished stages are picked up, half-written artifacts never used, bad artifacts refused.
+
+Each test works on a copy of the quick run (training runs hard-linked: the pipeline only ever replaces their
+files, never writes into them), so the shared run stays intact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tp_policy_node.pipeline.config import quick_config
+from tp_policy_node.pipeline.jobs import run_jobs
+from tp_policy_node.pipeline.main_job import MainJob
+from tp_policy_node.pipeline.stages import PipelineError
+
+
+def copy_run(src: Path, dst: Path, demos: bool = True) -> Path:
+    dst.mkdir(parents=True)
+    for item in src.iterdir():
+        if item.name == "demos":
+            if demos:
+                os.symlink(item, dst / "demos")
+        elif item.name == "train":
+            shutil.copytree(item, dst / "train", copy_function=os.link)
+        elif item.is_dir():
+            shutil.copytree(item, dst / item.name)
+        else:
+            shutil.copy2(item, dst / item.name)
+    return dst
+
+
+def names(jobs) -> list[str]:
+    return [j.name for j in jobs]
+
+
+def quiet(_msg: str) -> None:
+    pass
+
+
+def test_interrupted_evaluation_is_redone_and_its_partial_output_ignored(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run")
+    (out / "stages" / "eval_temporal_nfe2.json").unlink()  # the job died before its marker
+    partial = out / "eval" / "temporal_nfe2" / "eval.json"
+    partial.write_text('{"summary": {"success_rate": 1.0, "episo')  # ... while writing its output
+    job = MainJob(quick_config(), out, echo=quiet)
+    jobs = job.plan()
+    assert names(jobs) == ["eval_temporal_nfe2"]
+    assert not partial.exists()  # the half-written output is gone before anything could read it
+    run_jobs(jobs, 2, echo=quiet)
+    report = json.loads(partial.read_text())
+    assert report["summary"]["episodes"] == 1
+    assert job.store.status("eval_temporal_nfe2", job.fp_eval(quick_config().runs[1])) == "done"
+
+
+def test_interrupted_training_resumes_from_its_newest_checkpoint(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run")
+    (out / "stages" / "train_cfm.json").unlink()
+    job = MainJob(quick_config(), out, echo=quiet)
+    jobs = job.plan()
+    assert names(jobs) == ["train_cfm", "eval_cfm_nfe10", "eval_cfm_nfe2"]  # and its evaluations, nothing else
+    train = jobs[0]
+    assert "--resume" in train.argv
+    run_jobs(jobs, 2, echo=quiet)
+    log = (out / "logs" / "train_cfm.log").read_text()
+    assert "resuming at step 30" in log
+    assert all(job.store.marker(n) is not None for n in names(jobs))
+
+
+def test_half_written_demos_are_never_used(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run", demos=False)
+    (out / "stages" / "demos.json").unlink()
+    partial = out / "demos.partial" / "demo_0000"
+    partial.mkdir(parents=True)
+    (partial / "demo_0000_0.mcap").write_bytes(b"\x89MCAP0\r\n truncated")
+    job = MainJob(quick_config(), out, echo=quiet)
+    jobs = job.plan()
+    cfg = quick_config()
+    # Everything downstream of the demos runs again, and the trainings start afresh (no resume on new data).
+    assert names(jobs) == ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods),
+                           *(f"eval_{r.name}" for r in cfg.runs)]
+    assert not (out / "demos.partial").exists()
+    assert not any("--resume" in j.argv for j in jobs)
+    assert all(not (out / "train" / m / "checkpoints").exists() for m in cfg.training.methods)
+    for stage in ("dataset", "train_temporal", "eval_temporal_nfe10"):
+        assert job.store.marker(stage) is None  # their old markers cannot make a later run skip them
+
+
+def test_modified_dataset_is_refused_with_its_name(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run")
+    with open(out / "data" / "demos.hdf5", "ab") as f:
+        f.write(b"garbage")
+    with pytest.raises(PipelineError, match=r"data/demos\.hdf5 differs from what the stage wrote.*corrupt"):
+        MainJob(quick_config(), out, echo=quiet).plan()
+
+
+def test_missing_dataset_is_refused_with_its_name(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run")
+    (out / "data" / "demos.hdf5").unlink()
+    with pytest.raises(PipelineError, match=r"artifact .*data/demos\.hdf5 is missing"):
+        MainJob(quick_config(), out, echo=quiet).plan()
+
+
+def test_changed_training_settings_redo_training_and_evaluation_only(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run")
+    cfg = quick_config()
+    cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, steps=31))
+    messages = []
+    job = MainJob(cfg, out, echo=messages.append)
+    jobs = job.plan()
+    assert names(jobs) == [*(f"train_{m}" for m in cfg.training.methods), *(f"eval_{r.name}" for r in cfg.runs)]
+    assert not any("--resume" in j.argv for j in jobs)  # another configuration's checkpoints are not continued
+    assert job.skipped == ["demos", "dataset"]
+    assert any("settings changed" in m for m in messages)
