@@ -1,0 +1,232 @@
+"""A graph of resumable stages (demos, dataset, training, evaluation) over one output folder.
+
+The main job (main_job.py) and the study (study.py) are both such graphs; this module knows how each kind of
+stage is run (which tool, which arguments), where its artifact lives, what its fingerprint covers, and how to
+resume it. `plan()` decides what must run (stages.py rules; a stage whose upstream runs again runs again too)
+and returns the jobs; `run()` runs them on the core budget (jobs.py) and records timings.
+
+Layout under the output folder: `<kind dir>/<stage name>/...` (demos/, data/, train/, eval/), `stages/`
+(markers), `logs/` (one per job), `timings.json`.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tp_policy_node.evaluation.config import EvalConfig
+from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
+from tp_policy_node.pipeline.jobs import Job, run_jobs
+from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
+from tp_wam_bridge.config_io import atomic_write_text, read_mapping, save_json, save_yaml, to_dict
+
+TOOLS = Path(__file__).resolve().parents[5] / "tools"  # the checkout's tools/ (editable install)
+
+
+def tool(name: str) -> list[str]:
+    path = TOOLS / name
+    if not path.is_file():
+        raise PipelineError(f"tool {path} not found (run from a checkout of the repository)")
+    return [sys.executable, str(path)]
+
+
+@dataclass
+class Stage:
+    name: str
+    kind: str  # demos | dataset | train | eval
+    fingerprint: str
+    upstream: tuple[str, ...]
+    artifact: Path
+    build: Callable[["Stage"], Job]  # called at plan time when the stage must run
+    content_digest: bool = True
+    params: dict = field(default_factory=dict)
+
+
+class StageGraph:
+    def __init__(self, out_dir: str | Path, spec: str = "cell_sim", cores: int = 2,
+                 echo: Callable[[str], None] = print):
+        self.out = Path(out_dir)
+        self.spec = spec
+        self.cores = cores
+        self.echo = echo
+        self.store = StageStore(self.out)
+        self.stages: dict[str, Stage] = {}
+        self.jobs: list[Job] = []
+        self.skipped: list[str] = []
+        self._running: set[str] = set()
+
+    # ------------------------------------------------------------------------------------------ paths
+    def log(self, stage: str) -> Path:
+        return self.out / "logs" / f"{stage}.log"
+
+    def fp(self, name: str) -> str:
+        return self.stages[name].fingerprint
+
+    def _add(self, stage: Stage) -> Stage:
+        if stage.name in self.stages:
+            raise PipelineError(f"stage {stage.name!r} defined twice")
+        missing = [u for u in stage.upstream if u not in self.stages]
+        if missing:
+            raise PipelineError(f"stage {stage.name!r} needs undefined stages {missing}")
+        self.stages[stage.name] = stage
+        return stage
+
+    # ------------------------------------------------------------------------------------------ stage kinds
+    def demos(self, name: str, cfg: DemosConfig, folder: Path) -> Stage:
+        fp = fingerprint("demos", self.spec, to_dict(cfg))
+
+        def build(stage: Stage) -> Job:
+            partial = folder.with_name(folder.name + ".partial")
+            # A previous run's half-written demos are never used: start again in an empty folder.
+            shutil.rmtree(partial, ignore_errors=True)
+            if folder.exists():
+                shutil.rmtree(folder)
+            partial.parent.mkdir(parents=True, exist_ok=True)
+            argv = tool("sim_demos.py") + ["--episodes", str(cfg.episodes), "--style", cfg.style, "--out",
+                                           str(partial), "--seed", str(cfg.seed), "--workers", str(cfg.workers),
+                                           "--spec", self.spec]
+            mark = self._marker(stage)
+
+            def finish(job: Job) -> None:
+                partial.rename(folder)  # the bag paths the dataset records are the final ones
+                mark(job)
+
+            # The demo writer simulates `workers` episodes at once: it takes that many cores.
+            return Job(name, argv, self.log(name), deps=self._deps(stage), cores=min(cfg.workers, self.cores),
+                       on_success=finish)
+
+        return self._add(Stage(name, "demos", fp, (), folder, build, content_digest=False))
+
+    def dataset(self, name: str, demos_stage: str, path: Path) -> Stage:
+        fp = fingerprint("dataset", self.fp(demos_stage))
+        demos_dir = self.stages[demos_stage].artifact
+
+        def build(stage: Stage) -> Job:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            workers = min(2, self.cores)
+            argv = tool("convert_bags.py") + [str(demos_dir), "--spec", self.spec, "--out", str(path),
+                                              "--workers", str(workers), "--strict", "--quiet"]
+            return Job(name, argv, self.log(name), deps=self._deps(stage), cores=workers,
+                       on_success=self._marker(stage))
+
+        return self._add(Stage(name, "dataset", fp, (demos_stage,), path, build))
+
+    def training(self, name: str, dataset_stage: str, method: str, cfg: TrainingConfig, run_dir: Path,
+                 extra: dict | None = None) -> Stage:
+        overrides = {**cfg.overrides(method), **(extra or {})}
+        fp = fingerprint("train", self.fp(dataset_stage), method, cfg.preset, cfg.steps, cfg.batch_size, cfg.seed,
+                         cfg.time_limit_s, overrides)
+        data = self.stages[dataset_stage].artifact
+
+        def build(stage: Stage) -> Job:
+            stamp = run_dir / "pipeline_fingerprint.txt"
+            # Resume only a run of these very settings on this very dataset (not one being rebuilt now).
+            resume = (dataset_stage not in self._running and stamp.is_file()
+                      and stamp.read_text().strip() == fp and any((run_dir / "checkpoints").glob("step_*")))
+            if run_dir.exists() and not resume:
+                shutil.rmtree(run_dir)  # another configuration's (or an unmarked) run: start afresh
+            run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(stamp, fp + "\n")
+            argv = tool("train.py") + ["--data", str(data), "--out", str(run_dir), "--preset", cfg.preset,
+                                       "--method", method, "--steps", str(cfg.steps), "--batch-size",
+                                       str(cfg.batch_size), "--seed", str(cfg.seed), "--threads", "1",
+                                       "--no-progress"]
+            if cfg.time_limit_s is not None:
+                argv += ["--time-limit-s", str(cfg.time_limit_s)]
+            for key, value in overrides.items():
+                argv += ["--set", f"{key}={json.dumps(value)}"]  # JSON is YAML: train.py parses it back
+            if resume:
+                argv.append("--resume")
+                self.echo(f"stage {name}: resuming the interrupted run from its newest checkpoint")
+            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage))
+
+        return self._add(Stage(name, "train", fp, (dataset_stage,), run_dir, build,
+                               params={"method": method, "overrides": overrides}))
+
+    def evaluation(self, name: str, train_stage: str, run: EvalRun, base: EvalConfig, out: Path,
+                   checkpoint: str | None = None) -> Stage:
+        """checkpoint: a step folder name under the run's checkpoints (None: the run's latest)."""
+        fp = fingerprint("eval", self.fp(train_stage), to_dict(base), to_dict(run), self.spec, checkpoint)
+        run_dir = self.stages[train_stage].artifact
+
+        def build(stage: Stage) -> Job:
+            shutil.rmtree(out, ignore_errors=True)  # an unmarked evaluation is redone from scratch
+            out.mkdir(parents=True, exist_ok=True)
+            cfg = to_dict(base)
+            cfg.update({"episodes": run.episodes, "nfe": run.nfe, "sampler": run.sampler,
+                        "noise_scale": run.noise_scale, "videos": list(run.videos), "workers": 1, "threads": 1,
+                        "contact_sheet_episode": 0 if run.contact_sheet else None})
+            cfg_path = out.parent / f"{out.name}.eval_config.yaml"
+            save_yaml(cfg, cfg_path)
+            ckpt = run_dir / "checkpoints" / checkpoint if checkpoint else run_dir
+            argv = tool("evaluate.py") + ["--ckpt", str(ckpt), "--config", str(cfg_path), "--out", str(out),
+                                          "--spec", self.spec, "--quiet"]
+            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage))
+
+        return self._add(Stage(name, "eval", fp, (train_stage,), out / "eval.json", build,
+                               params={"run": run, "checkpoint": checkpoint, "train": train_stage}))
+
+    # ------------------------------------------------------------------------------------------ planning
+    def _deps(self, stage: Stage) -> tuple[str, ...]:
+        return tuple(u for u in stage.upstream if u in self._running)
+
+    def _marker(self, stage: Stage):
+        def on_success(job: Job) -> None:
+            self.store.mark(stage.name, stage.fingerprint, stage.artifact,
+                            {"wall_s": job.wall_s, "cpu_s": job.cpu_s, "command": job.argv}, stage.content_digest)
+        return on_success
+
+    def _todo(self, stage: Stage) -> bool:
+        """Whether a stage must run: not finished, finished with other settings, or an upstream stage runs."""
+        if any(u in self._running for u in stage.upstream):
+            self.store.clear(stage.name)
+            return True
+        state = self.store.status(stage.name, stage.fingerprint)
+        if state == "done":
+            self.skipped.append(stage.name)
+            return False
+        if state == "stale":
+            self.echo(f"stage {stage.name}: settings changed since it finished: redoing it")
+            self.store.clear(stage.name)
+        return True
+
+    def plan(self) -> list[Job]:
+        """The jobs still to run, in definition order (finished stages skipped); PipelineError for an artifact
+        that cannot be trusted."""
+        self.jobs, self.skipped, self._running = [], [], set()
+        for stage in self.stages.values():
+            if self._todo(stage):
+                self.jobs.append(stage.build(stage))
+                self._running.add(stage.name)
+        return self.jobs
+
+    def run(self, config_record=None) -> list[Job]:
+        self.out.mkdir(parents=True, exist_ok=True)
+        if config_record is not None:
+            save_yaml(config_record[1], self.out / config_record[0])
+        jobs = self.plan()
+        if self.skipped:
+            self.echo(f"already finished (skipped): {', '.join(self.skipped)}")
+        wall0 = time.perf_counter()
+        try:
+            run_jobs(jobs, self.cores, echo=self.echo)
+        finally:
+            self._save_timings(jobs, time.perf_counter() - wall0)
+        return jobs
+
+    def _save_timings(self, jobs: list[Job], wall_s: float) -> None:
+        path = self.out / "timings.json"
+        history = read_mapping(path).get("invocations", []) if path.is_file() else []
+        history.append({
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(time.time() - wall_s)),
+            "wall_s": wall_s,
+            "skipped": list(self.skipped),
+            "jobs": [{"name": j.name, "wall_s": j.wall_s, "cpu_s": j.cpu_s, "started_s": j.started_s,
+                      "returncode": j.returncode} for j in jobs],
+        })
+        save_json({"invocations": history}, path)
