@@ -51,7 +51,9 @@ def test_interrupted_evaluation_is_redone_and_its_partial_output_ignored(quick_r
     job = MainJob(quick_config(), out, echo=quiet)
     jobs = job.plan()
     assert names(jobs) == ["eval_temporal_nfe2"]
-    assert not partial.exists()  # the half-written output is gone before anything could read it
+    assert partial.exists()  # planning touches nothing ...
+    jobs[0].prepare()
+    assert not partial.exists()  # ... the job removes the half-written output before it starts
     run_jobs(jobs, 2, echo=quiet)
     report = json.loads(partial.read_text())
     assert report["summary"]["episodes"] == 1
@@ -84,11 +86,14 @@ def test_half_written_demos_are_never_used(quick_run, tmp_path):
     # Everything downstream of the demos runs again, and the trainings start afresh (no resume on new data).
     assert names(jobs) == ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods),
                            *(f"eval_{r.name}" for r in cfg.runs)]
-    assert not (out / "demos.partial").exists()
-    assert not any("--resume" in j.argv for j in jobs)
-    assert all(not (out / "train" / m / "checkpoints").exists() for m in cfg.training.methods)
+    assert not any("--resume" in j.argv for j in jobs)  # the trainings start afresh on the new data
+    assert job.store.marker("dataset") is not None  # planning touched nothing
+    jobs[0].prepare()  # what the demos job does when it starts:
+    assert not (out / "demos.partial" / "demo_0000").exists()  # the half-written demos are gone
     for stage in ("dataset", "train_temporal", "eval_temporal_nfe10"):
-        assert job.store.marker(stage) is None  # their old markers cannot make a later run skip them
+        assert job.store.marker(stage) is None  # and no stage computed from the old demos passes for finished
+    jobs[2].prepare()
+    assert not (out / "train" / "temporal" / "checkpoints").exists()
 
 
 def test_modified_dataset_is_refused_with_its_name(quick_run, tmp_path):
@@ -117,3 +122,13 @@ def test_changed_training_settings_redo_training_and_evaluation_only(quick_run, 
     assert not any("--resume" in j.argv for j in jobs)  # another configuration's checkpoints are not continued
     assert job.skipped == ["demos", "dataset"]
     assert any("settings changed" in m for m in messages)
+
+
+def test_plan_only_changes_nothing(quick_run, tmp_path, tool):
+    out = copy_run(quick_run[0], tmp_path / "run")
+    (out / "stages" / "train_ddpm.json").unlink()
+    before = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    proc = tool("demo.py", "--quick", "--out", str(out), "--plan")
+    assert proc.returncode == 0, proc.stderr
+    assert "to run:   train_ddpm, eval_ddpm_nfe100_ddpm, eval_ddpm_nfe4_ddim" in proc.stdout
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == before

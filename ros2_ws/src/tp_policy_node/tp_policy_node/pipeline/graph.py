@@ -3,7 +3,8 @@
 The main job (main_job.py) and the study (study.py) are both such graphs; this module knows how each kind of
 stage is run (which tool, which arguments), where its artifact lives, what its fingerprint covers, and how to
 resume it. `plan()` decides what must run (stages.py rules; a stage whose upstream runs again runs again too)
-and returns the jobs; `run()` runs them on the core budget (jobs.py) and records timings.
+and returns the jobs without touching any file (a job clears its own output only when it starts); `run()`
+runs them on the core budget (jobs.py) and records timings.
 
 Layout under the output folder: `<kind dir>/<stage name>/...` (demos/, data/, train/, eval/), `stages/`
 (markers), `logs/` (one per job), `timings.json`.
@@ -82,11 +83,14 @@ class StageGraph:
 
         def build(stage: Stage) -> Job:
             partial = folder.with_name(folder.name + ".partial")
-            # A previous run's half-written demos are never used: start again in an empty folder.
-            shutil.rmtree(partial, ignore_errors=True)
-            if folder.exists():
-                shutil.rmtree(folder)
-            partial.parent.mkdir(parents=True, exist_ok=True)
+
+            def prepare() -> None:
+                # A previous run's half-written demos are never used: start again in an empty folder.
+                shutil.rmtree(partial, ignore_errors=True)
+                if folder.exists():
+                    shutil.rmtree(folder)
+                partial.parent.mkdir(parents=True, exist_ok=True)
+
             argv = tool("sim_demos.py") + ["--episodes", str(cfg.episodes), "--style", cfg.style, "--out",
                                            str(partial), "--seed", str(cfg.seed), "--workers", str(cfg.workers),
                                            "--spec", self.spec]
@@ -98,7 +102,7 @@ class StageGraph:
 
             # The demo writer simulates `workers` episodes at once: it takes that many cores.
             return Job(name, argv, self.log(name), deps=self._deps(stage), cores=min(cfg.workers, self.cores),
-                       on_success=finish)
+                       on_success=finish, prepare=prepare)
 
         return self._add(Stage(name, "demos", fp, (), folder, build, content_digest=False))
 
@@ -107,12 +111,11 @@ class StageGraph:
         demos_dir = self.stages[demos_stage].artifact
 
         def build(stage: Stage) -> Job:
-            path.parent.mkdir(parents=True, exist_ok=True)
             workers = min(2, self.cores)
             argv = tool("convert_bags.py") + [str(demos_dir), "--spec", self.spec, "--out", str(path),
                                               "--workers", str(workers), "--strict", "--quiet"]
             return Job(name, argv, self.log(name), deps=self._deps(stage), cores=workers,
-                       on_success=self._marker(stage))
+                       on_success=self._marker(stage), prepare=lambda: path.parent.mkdir(parents=True, exist_ok=True))
 
         return self._add(Stage(name, "dataset", fp, (demos_stage,), path, build))
 
@@ -128,10 +131,13 @@ class StageGraph:
             # Resume only a run of these very settings on this very dataset (not one being rebuilt now).
             resume = (dataset_stage not in self._running and stamp.is_file()
                       and stamp.read_text().strip() == fp and any((run_dir / "checkpoints").glob("step_*")))
-            if run_dir.exists() and not resume:
-                shutil.rmtree(run_dir)  # another configuration's (or an unmarked) run: start afresh
-            run_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(stamp, fp + "\n")
+
+            def prepare() -> None:
+                if run_dir.exists() and not resume:
+                    shutil.rmtree(run_dir)  # another configuration's (or an unmarked) run: start afresh
+                run_dir.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(stamp, fp + "\n")
+
             argv = tool("train.py") + ["--data", str(data), "--out", str(run_dir), "--preset", cfg.preset,
                                        "--method", method, "--steps", str(cfg.steps), "--batch-size",
                                        str(cfg.batch_size), "--seed", str(cfg.seed), "--threads", "1",
@@ -143,7 +149,8 @@ class StageGraph:
             if resume:
                 argv.append("--resume")
                 self.echo(f"stage {name}: resuming the interrupted run from its newest checkpoint")
-            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage))
+            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage),
+                       prepare=prepare)
 
         return self._add(Stage(name, "train", fp, (dataset_stage,), run_dir, build,
                                params={"method": method, "overrides": overrides}))
@@ -155,18 +162,22 @@ class StageGraph:
         run_dir = self.stages[train_stage].artifact
 
         def build(stage: Stage) -> Job:
-            shutil.rmtree(out, ignore_errors=True)  # an unmarked evaluation is redone from scratch
-            out.mkdir(parents=True, exist_ok=True)
             cfg = to_dict(base)
             cfg.update({"episodes": run.episodes, "nfe": run.nfe, "sampler": run.sampler,
                         "noise_scale": run.noise_scale, "videos": list(run.videos), "workers": 1, "threads": 1,
                         "contact_sheet_episode": 0 if run.contact_sheet else None})
             cfg_path = out.parent / f"{out.name}.eval_config.yaml"
-            save_yaml(cfg, cfg_path)
+
+            def prepare() -> None:
+                shutil.rmtree(out, ignore_errors=True)  # an unmarked evaluation is redone from scratch
+                out.mkdir(parents=True, exist_ok=True)
+                save_yaml(cfg, cfg_path)
+
             ckpt = run_dir / "checkpoints" / checkpoint if checkpoint else run_dir
             argv = tool("evaluate.py") + ["--ckpt", str(ckpt), "--config", str(cfg_path), "--out", str(out),
                                           "--spec", self.spec, "--quiet"]
-            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage))
+            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage),
+                       prepare=prepare)
 
         return self._add(Stage(name, "eval", fp, (train_stage,), out / "eval.json", build,
                                params={"run": run, "checkpoint": checkpoint, "train": train_stage}))
@@ -184,7 +195,6 @@ class StageGraph:
     def _todo(self, stage: Stage) -> bool:
         """Whether a stage must run: not finished, finished with other settings, or an upstream stage runs."""
         if any(u in self._running for u in stage.upstream):
-            self.store.clear(stage.name)
             return True
         state = self.store.status(stage.name, stage.fingerprint)
         if state == "done":
@@ -192,18 +202,37 @@ class StageGraph:
             return False
         if state == "stale":
             self.echo(f"stage {stage.name}: settings changed since it finished: redoing it")
-            self.store.clear(stage.name)
         return True
 
+    def downstream(self, name: str) -> list[str]:
+        """Every stage that (transitively) reads stage `name`'s artifact."""
+        out: list[str] = []
+        for stage in self.stages.values():  # definition order is a topological order
+            if any(u == name or u in out for u in stage.upstream):
+                out.append(stage.name)
+        return out
+
     def plan(self) -> list[Job]:
-        """The jobs still to run, in definition order (finished stages skipped); PipelineError for an artifact
-        that cannot be trusted."""
+        """The jobs still to run, in definition order (finished stages skipped), without touching any file;
+        PipelineError for an artifact that cannot be trusted."""
         self.jobs, self.skipped, self._running = [], [], set()
         for stage in self.stages.values():
             if self._todo(stage):
-                self.jobs.append(stage.build(stage))
+                job = stage.build(stage)
+                job.prepare = self._invalidating(stage.name, job.prepare)
+                self.jobs.append(job)
                 self._running.add(stage.name)
         return self.jobs
+
+    def _invalidating(self, name: str, prepare):
+        """Before a stage runs again, its marker and those of every stage downstream of it go: should the run
+        be interrupted, nothing computed from the old artifact can pass for finished."""
+        def run() -> None:
+            for stage in [name, *self.downstream(name)]:
+                self.store.clear(stage)
+            if prepare is not None:
+                prepare()
+        return run
 
     def run(self, config_record=None) -> list[Job]:
         self.out.mkdir(parents=True, exist_ok=True)

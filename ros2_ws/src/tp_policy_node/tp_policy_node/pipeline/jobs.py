@@ -29,6 +29,7 @@ class Job:
     deps: tuple[str, ...] = ()
     cores: int = 1
     on_success: Callable[["Job"], None] | None = None  # e.g. write the stage's completion marker
+    prepare: Callable[[], None] | None = None  # run just before the job starts (clear its output folder ...)
     env: dict[str, str] = field(default_factory=dict)
     # Filled in when it ran:
     wall_s: float = 0.0
@@ -64,6 +65,8 @@ def run_jobs(jobs: Sequence[Job], slots: int, echo: Callable[[str], None] = prin
             if failed is None:
                 for job in list(pending):
                     if all(d in done for d in job.deps) and busy + job.cores <= slots:
+                        if job.prepare is not None:
+                            job.prepare()
                         job.log.parent.mkdir(parents=True, exist_ok=True)
                         with open(job.log, "w") as log:
                             env = {**os.environ, **job.env}

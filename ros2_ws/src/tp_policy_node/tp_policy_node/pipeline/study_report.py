@@ -1,0 +1,147 @@
+"""The study's results as Markdown tables and PNG plots (docs/results.md is written from this).
+
+Each table is computed from the evaluation stages' eval.json files; numbers that are missing (a stage not run
+yet) show as '-'. Success rates carry their episode counts so small samples are visible as such.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from tp_policy_node.pipeline.config import METHOD_LABELS
+from tp_policy_node.pipeline.report import _plt, _savefig
+
+
+def _summary(study, stage: str) -> dict | None:
+    path = study.graph.stages[stage].artifact
+    try:
+        return json.loads(Path(path).read_text())["summary"]
+    except (OSError, json.JSONDecodeError, KeyError):
+        return None
+
+
+def _rate(s: dict | None) -> str:
+    if not s:
+        return "-"
+    return f"{100 * s['success_rate']:.0f}% ({s['successes']}/{s['episodes']})"
+
+
+def table1(study) -> tuple[list[str], dict]:
+    """Max / Average success over the last checkpoints per (style, method), mean +- std over seeds."""
+    per = defaultdict(lambda: defaultdict(list))  # (style, method) -> seed -> [rates over checkpoints]
+    transport = defaultdict(list)
+    for e in study.evals:
+        if e["experiment"] != "table1":
+            continue
+        s = _summary(study, e["stage"])
+        if s is None:
+            continue
+        per[(e["style"], e["method"])][e["seed"]].append(s["success_rate"])
+        if s["transport_ee"]["mean"] is not None:
+            transport[(e["style"], e["method"])].append((s["transport_ee"]["mean"], s["straightness_ee"]["mean"],
+                                                        s["latency_cpu_ms"]["median"]))
+    lines = ["| demos | method | NFE | Max success | Average success | seeds x checkpoints |",
+             "|---|---|---|---|---|---|"]
+    data = {}
+    for (style, method), seeds in sorted(per.items(), key=lambda kv: (kv[0][0], ["ddpm", "cfm", "temporal"].index(
+            kv[0][1]))):
+        mx = [max(v) for v in seeds.values()]
+        av = [float(np.mean(v)) for v in seeds.values()]
+        n_ck = max(len(v) for v in seeds.values())
+        label = "DP (DDPM)" if method == "ddpm" else METHOD_LABELS[method]
+        nfe = 100 if method == "ddpm" else 10
+        lines.append(f"| {style} | {label} | {nfe} | {100 * np.mean(mx):.1f} +- {100 * np.std(mx):.1f} | "
+                     f"{100 * np.mean(av):.1f} +- {100 * np.std(av):.1f} | {len(seeds)} x {n_ck} |")
+        data[(style, method)] = (mx, av)
+    t2 = ["| demos | method | transport cost (EE) | straightness (EE) | latency CPU median [ms] |",
+          "|---|---|---|---|---|"]
+    for (style, method), vals in sorted(transport.items()):
+        v = np.asarray(vals)
+        label = "DP (DDPM)" if method == "ddpm" else METHOD_LABELS[method]
+        t2.append(f"| {style} | {label} | {v[:, 0].mean():.2f} | {v[:, 1].mean():.3f} | {v[:, 2].mean():.1f} |")
+    return lines + [""] + t2, data
+
+
+def sweep(study, experiment: str, key: str, label: str) -> tuple[list[str], dict]:
+    rows = defaultdict(dict)
+    for e in study.evals:
+        if e["experiment"] != experiment:
+            continue
+        series = e.get("variant") or METHOD_LABELS.get(e["method"], e["method"])
+        rows[series][e[key]] = _summary(study, e["stage"])
+    xs = sorted({x for r in rows.values() for x in r})
+    lines = [f"| {label} | " + " | ".join(str(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+    for series, r in rows.items():
+        lines.append(f"| {series} | " + " | ".join(_rate(r.get(x)) for x in xs) + " |")
+    return lines, rows
+
+
+def plot_sweep(rows: dict, path: Path, xlabel: str, log_x: bool = False) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for series, r in rows.items():
+        pts = sorted((x, s["success_rate"]) for x, s in r.items() if s)
+        if pts:
+            ax.plot([p[0] for p in pts], [100 * p[1] for p in pts], "o-", label=series)
+    if log_x:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("success rate [%]")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _savefig(fig, path)
+    return path
+
+
+def results_markdown(study, command: str, plots_dir: Path, plots_rel: str) -> str:
+    """The study's section of docs/results.md."""
+    c = study.config
+    out: list[str] = []
+    reduced = c.reduced()
+    out.append(f"Command: `{command}` (output folder `{study.out}`).")
+    out.append("")
+    if reduced:
+        out.append("**Reduced protocol, not the paper's**: " + "; ".join(reduced) + ". Numbers below are from this "
+                   "reduced run and must not be read as the paper's Table 1 protocol (3 seeds x 50 episodes per "
+                   "checkpoint, last 3 checkpoints).")
+        out.append("")
+    out.append(f"Training: preset `{c.training.preset}`, {c.training.steps} steps of batch {c.training.batch_size}, "
+               f"overrides {c.training.set}; {c.demos} demos per style; evaluation: held-out scenes from seed "
+               f"{c.eval.seed}, latency `{c.eval.latency}`, replan `{c.eval.replan}`, episodes up to "
+               f"{c.eval.max_episode_s} s.")
+    out.append("")
+    exp = set(c.experiments)
+    if "table1" in exp:
+        lines, _ = table1(study)
+        out += ["### Success over the last checkpoints (paper Table 1) and transport (paper Table 2)", "", *lines, ""]
+    if "nfe" in exp:
+        lines, rows = sweep(study, "nfe", "nfe", "NFE")
+        plot_sweep(rows, plots_dir / "success_vs_nfe.png", "NFE", log_x=True)
+        out += ["### Success vs NFE (ph, seed 0; DDPM: DDIM below 100 steps)", "", *lines, "",
+                f"![success vs NFE]({plots_rel}/success_vs_nfe.png)", ""]
+    if "noise" in exp:
+        lines, rows = sweep(study, "noise", "noise_scale", "noise scale s (g = s gamma; 0 = ODE)")
+        plot_sweep(rows, plots_dir / "success_vs_noise.png", "inference noise scale s")
+        out += ["### Success vs inference noise scale (TP, 10 NFE)", "", *lines, "",
+                f"![success vs noise]({plots_rel}/success_vs_noise.png)", ""]
+    if "demos" in exp:
+        lines, rows = sweep(study, "demos", "demos", "training demos")
+        plot_sweep(rows, plots_dir / "success_vs_demos.png", "training demos")
+        out += ["### Success vs number of demos (TP, 10 NFE)", "", *lines, "",
+                f"![success vs demos]({plots_rel}/success_vs_demos.png)", ""]
+    if "eps" in exp:
+        lines, _ = sweep(study, "eps", "eps", "training epsilon")
+        out += ["### Training epsilon ablation (TP, 10 NFE)", "", *lines, ""]
+    if "beyond" in exp:
+        lines, rows = sweep(study, "beyond", "nfe", "NFE")
+        plot_sweep(rows, plots_dir / "beyond.png", "NFE", log_x=True)
+        out += ["### Beyond the paper: velocity-projected source, Heun", "", *lines, "",
+                f"![beyond]({plots_rel}/beyond.png)", ""]
+    return "\n".join(out)
