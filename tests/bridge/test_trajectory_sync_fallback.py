@@ -67,3 +67,33 @@ def test_next_target_plans_time_synchronized_again():
     for _ in range(150):
         stream.step()
     np.testing.assert_allclose(stream.setpoint().q_rad, np.array(TQ) + 0.01, atol=1e-6)
+
+
+def test_target_velocity_at_the_limit_is_kept_just_inside_it():
+    """Met in evaluation: J1 accelerating at -5.9 rad/s^2 toward a target velocity of exactly -1 rad/s (the limit,
+    after clipping) has no ruckig profile in any synchronization; 0.99 of the limit has one."""
+    q = [-0.5687069499032271, 0.5580707972717948, 0.04202665260403878, 2.354403555929913, 0.07889097292324326,
+         0.09009350943758913, -0.2958301577105266]
+    dq = [0.08644223673914292, -0.3380756256050448, -0.09873972408312474, -0.3589009330222847, 0.07231415319415224,
+          0.6880236187053967, 0.3715071389922016]
+    ddq = [-5.945359031082234, -10, 0, 0, 0, -5.10962575979003, 0]
+    tq = [-0.6421296733354993, 0.4695913506035802, 0.02422441416361221, 2.299815930544348, 0.08705953825977711,
+          0.1790578756537495, -0.2453531494542875]
+    tdq = [-1.3, -0.5564719515095617, -0.2509831637909459, -0.5332450643308292, -0.03643091278615922,
+           0.5808285467103806, 0.3134369972616701]
+    otg, inp, out = Ruckig(7, 0.002), InputParameter(7), OutputParameter(7)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = q, dq, ddq
+    inp.target_position, inp.target_velocity, inp.target_acceleration = tq, [-1.0] + tdq[1:], [0.0] * 7
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = VMAX, AMAX, JMAX
+    inp.minimum_duration = 0.028
+    for sync in (Synchronization.Time, Synchronization.No):
+        inp.synchronization = sync
+        with pytest.raises(RuckigError):
+            otg.update(inp, out)
+    stream = JerkLimitedStream(7, 0.002, VMAX, AMAX, JMAX)
+    stream.reset(q, dq, ddq)
+    stream.retarget(tq, tdq, min_duration_s=0.028)  # -1.3 is clipped to 0.99 of the limit
+    assert stream._inp.target_velocity[0] == pytest.approx(-0.99)
+    for _ in range(100):
+        sp = stream.step()
+        assert np.all(np.isfinite(sp.q_rad)) and np.all(np.abs(sp.dq_rad_s) <= 1.0 + 1e-9)

@@ -18,6 +18,8 @@ from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ru
 
 from tp_wam_bridge.control.setpoint import clip
 
+TARGET_VELOCITY_MARGIN = 0.99  # target velocities are clipped to this fraction of the velocity limit
+
 
 class TrajectoryError(RuntimeError):
     """Ruckig refused the input (non-finite state or target, or an impossible request)."""
@@ -100,8 +102,9 @@ class JerkLimitedStream:
         tdq = np.zeros(self.dof) if target_dq is None else np.asarray(target_dq, dtype=np.float64).reshape(self.dof)
         if not (np.all(np.isfinite(tq)) and np.all(np.isfinite(tdq))):
             raise TrajectoryError(f"non-finite trajectory target {tq} / {tdq}")
-        # A target velocity beyond the limit makes ruckig refuse the whole input.
-        tdq = clip(tdq, -self._vmax, self._vmax)
+        # A target velocity beyond the limit makes ruckig refuse the whole input, and one exactly at the limit
+        # leaves it no margin (infeasible profiles from a state accelerating toward it): stay just inside.
+        tdq = clip(tdq, -TARGET_VELOCITY_MARGIN * self._vmax, TARGET_VELOCITY_MARGIN * self._vmax)
         inp.control_interface = ControlInterface.Position
         inp.target_position = tq.tolist()
         inp.target_velocity = tdq.tolist()
@@ -160,8 +163,15 @@ class JerkLimitedStream:
             self.sync_fallbacks += 1
             try:
                 result = self._otg.update(self._inp, self._out)
-            except (RuckigError, RuntimeError) as exc2:
-                raise TrajectoryError(f"ruckig refused the input: {exc2}") from None
+            except (RuckigError, RuntimeError):
+                # Last resort before giving up: arrive at the target position at rest, as soon as possible.
+                self._inp.minimum_duration = None
+                if self._inp.control_interface == ControlInterface.Position:
+                    self._inp.target_velocity = [0.0] * self.dof
+                try:
+                    result = self._otg.update(self._inp, self._out)
+                except (RuckigError, RuntimeError) as exc3:
+                    raise TrajectoryError(f"ruckig refused the input: {exc3}") from None
         self._last_result = result
         if result not in (Result.Working, Result.Finished):
             raise TrajectoryError(f"ruckig returned {result!r}")
