@@ -133,3 +133,29 @@ def test_bridge_stays_in_teleop_during_a_demo(sim_spec, sim_config, bridge_for):
     # The follower followed the leader the operator pushed.
     _, qf, ql = log.joints[-1]
     assert np.abs(qf[:4] - ql[:4]).max() < 0.05 and np.abs(ql - log.joints[0][2]).max() > 0.02
+
+
+def test_operator_dwells_still_after_settling_before_the_hand_acts(sim_spec, sim_config, bridge_for):
+    # A person looks before pressing the button: between "settled over the handle" and the first closing
+    # command the follower is held for at least the configured dwell, so a policy replaying the demo through
+    # the chunk executor (which lags the recorded follower) arrives before its hand closes.
+    teleop = TeleoperatorConfig(settle_dwell_s=(0.4, 0.45))
+    cell = SimCell(sim_config, sim_spec, seed=3)
+    op = ScriptedTeleoperator(teleop, sim_config, cell.follower_model, cell.leader_model, cell.layout, 3,
+                              cell.follower.q)
+    log = Log()
+    closing = []
+
+    class Closing(RunObserver):
+        def on_hand_command_applied(self, command):
+            if command.grasp_velocity_rad_s > 0 and not closing:
+                closing.append(command.stamp_s)
+
+    LockstepRunner(cell, bridge_for(cell), op, [log, Closing()],
+                   RunnerConfig(max_duration_s=6.0, render_images=False)).run()
+    settled = [float(line.split("s ")[0][2:]) for line in op.log if "settle over the handle" in line]
+    assert settled and closing, (op.log, closing)
+    assert closing[0] - settled[0] >= 0.4 - 0.02 - 1e-9  # one hand-command period of slack
+    # And the follower's grasp point stayed put over the dwell (the wrist creeps, the hand does not move).
+    points = np.array([op.grasp_point_of(qf) for t, qf, _ in log.joints if settled[0] <= t <= closing[0]])
+    assert len(points) > 100 and np.linalg.norm(points - points[0], axis=1).max() < 0.003  # m

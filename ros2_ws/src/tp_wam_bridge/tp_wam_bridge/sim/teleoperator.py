@@ -71,6 +71,10 @@ class TeleoperatorConfig:
     open_velocity_rad_s: float = 1.5
     settle_tolerance_m: float = 0.004  # follower grasp point within this of the plan before closing/opening
     settle_timeout_s: float = 2.0
+    # Once settled, a person looks before pressing the button: the follower stays put this long (uniform) before
+    # the hand closes or opens. Besides realism it gives a policy that replays the demo through the chunk
+    # executor (which lags the recorded follower by its tracking delay) time to arrive before the hand acts.
+    settle_dwell_s: tuple[float, float] = (0.3, 0.5)
     hand_command_rate_hz: float = 50.0
     cartesian_step_m: float = 0.01  # IK waypoint spacing along each move
     human: HumanConfig = field(default_factory=HumanConfig)
@@ -118,7 +122,8 @@ class _HandStep:
 class _Settle:
     label: str
     target_point: np.ndarray  # where the follower's grasp point should be
-    pause_s: float = 0.0
+    dwell_s: float = 0.0  # held still this long once settled
+    settled_at_s: float | None = None
 
 
 class PlanError(RuntimeError):
@@ -259,6 +264,10 @@ class ScriptedTeleoperator:
         scale = 2.0 if self.style == "mh" else 1.0
         return float(self.rng.uniform(lo, hi) * scale)
 
+    def _dwell(self) -> float:
+        lo, hi = self.config.settle_dwell_s
+        return float(self.rng.uniform(lo, hi))
+
     def _grasp_rotation(self, q_seed: np.ndarray) -> np.ndarray:
         """Hand pointing down, closing across the handle (tool x along the hole axis), mug body on the tool's
         +y side (away from the wrist camera)."""
@@ -285,7 +294,7 @@ class ScriptedTeleoperator:
         m, q = self._move("descend", q, (above, rot_g), (bar, rot_g), c.fine_speed_m_s)
         segs.append(m)
         self._grasp_q = q
-        segs.append(_Settle("settle over the handle", bar))
+        segs.append(_Settle("settle over the handle", bar, self._dwell()))
         segs.append(_HandStep("close", self._pause()))
         # Check the rest of the task is reachable with the planned grasp (re-planned after the real grasp).
         self._plan_hang(q, self._nominal_hand_to_hole(q))
@@ -350,7 +359,7 @@ class ScriptedTeleoperator:
         m, q = self._move("slide onto the peg", q, (aligned, rot_h), (grasp_for_hole(hole_in), rot_h),
                           c.fine_speed_m_s)
         segs.append(m)
-        segs.append(_Settle("settle on the peg", grasp_for_hole(hole_in)))
+        segs.append(_Settle("settle on the peg", grasp_for_hole(hole_in), self._dwell()))
         segs.append(_HandStep("open", self._pause()))
         out = grasp_for_hole(hole_in) + np.array([0.0, 0.0, 0.02])
         m, q = self._move("lift off", q, (grasp_for_hole(hole_in), rot_h), (out, rot_h), c.fine_speed_m_s)
@@ -381,9 +390,11 @@ class ScriptedTeleoperator:
         elif isinstance(seg, _Settle):
             err = float(np.linalg.norm(self.grasp_point_of(state.follower.q_rad) - seg.target_point))
             slow = float(np.max(np.abs(state.follower.dq_rad_s))) < 0.05
-            if (err <= self.config.settle_tolerance_m and slow) or elapsed >= self.config.settle_timeout_s:
+            if seg.settled_at_s is None and ((err <= self.config.settle_tolerance_m and slow)
+                                             or elapsed >= self.config.settle_timeout_s):
                 self._note(t, f"{seg.label}: follower {err * 1000:.1f} mm from the plan")
-                finished = True
+                seg.settled_at_s = t
+            finished = seg.settled_at_s is not None and t - seg.settled_at_s >= seg.dwell_s - 1e-9
         elif isinstance(seg, _HandStep):
             finished = self._hand_step(seg, state, elapsed)
         push = self._push(state, q_l, dq_l, q_f, self.config.human.correction_gain_per_s)
