@@ -119,3 +119,52 @@ def test_checkpoint_for_another_cell_spec_is_refused_naming_the_mismatch(tp_ckpt
     proc = tool("evaluate.py", "--ckpt", str(other), "--episodes", "1")
     assert proc.returncode == 2
     assert "does not match cell spec 'wam_mug_hang_sim'" in proc.stderr and "64x96 != 96x96" in proc.stderr
+
+
+class DemoReplay:
+    """A 'policy' whose chunk at each tick is what the demo did next (x1 = s[t-1 .. t+14] from the dataset):
+    the perfect imitator. Its success checks the whole path the learned policies take, from the bag through the
+    converter's 10 Hz grid, the chunk rows' timing and the hand columns, to the bridge's executor and the sim."""
+
+    def __init__(self, demo, layout):
+        from tp_policy_node.data.windows import target_indices
+
+        self.layout, self.states, self.t0 = layout, demo.state(layout.state_keys), float(demo.timestamps_s[0])
+        self.target_indices = target_indices
+        self.execute_steps = layout.windows.execute
+        self.state_norm = None
+
+    def reset(self):
+        pass
+
+    def act(self, obs, **_):
+        from types import SimpleNamespace
+
+        t = int(round((obs.stamp_s - self.t0) * self.layout.rate_hz))
+        rows = self.target_indices(t, len(self.states), self.layout.windows)
+        return SimpleNamespace(positions=self.states[rows], trajectory=None)
+
+    def to_chunk(self, obs, out, sequence):
+        from tp_wam_bridge.msgs.convert import ChunkData
+
+        w = self.layout.windows
+        return ChunkData(obs.stamp_s, tuple(self.layout.state_names), out.positions, self.layout.period_s,
+                         w.overlap, w.execute, sequence, 0.0)
+
+
+def test_a_demo_replayed_as_chunks_through_the_bridge_succeeds(quick_run, sim_spec):
+    from tp_policy_node.data.dataset_file import DatasetFile
+    from tp_policy_node.data.layout import DataLayout
+    from tp_wam_bridge.sim.config import load_sim_config
+
+    out = quick_run[0]
+    data = DatasetFile(out / "data" / "demos.hdf5")
+    layout = DataLayout.from_spec(data.spec)
+    demo = data.load_demo(data.demo_names[0])
+    seed = int(demo.provenance["source_bag"].rsplit("demo_", 1)[-1])
+    config = EvalConfig(max_episode_s=len(demo) / layout.rate_hz + 3.0, latency="fixed", fixed_latency_s=0.05,
+                        transport_every=0, allow_demo_seeds=True)
+    result = run_episode(DemoReplay(demo, layout), sim_spec, 0, seed, config,
+                         load_sim_config(out / "sim_config.yaml"), load_bridge_config())
+    assert result.success, (result.phase, result.end_reason, result.events)
+    assert result.chunks_rejected == 0 and list(result.reached_s) == ["grasped", "carried", "aligned", "hung"]

@@ -11,6 +11,7 @@ import cv2
 import h5py
 
 from tp_policy_node.pipeline.config import quick_config
+from tp_wam_bridge.config_io import read_mapping
 
 
 def test_quick_job_writes_report_with_every_section(quick_run):
@@ -47,6 +48,9 @@ def test_quick_job_artifacts_are_real(quick_run):
     ev = json.loads((out / "eval" / "temporal_nfe10" / "eval.json").read_text())
     assert ev["summary"]["episodes"] == 2 and len(ev["episodes"]) == 2
     assert all(e["chunks"] > 0 and e["latency_ms"] for e in ev["episodes"])
+    # The evaluation ran on the very simulated cell the demos were written with (one file, both recorded).
+    sim_written = read_mapping(out / "sim_config.yaml")
+    assert ev["sim_config"] == sim_written == read_mapping(out / "demos" / "sim_config.yaml")
     video = ev["episodes"][0]["video"]
     cap = cv2.VideoCapture(video)
     assert cap.isOpened() and cap.get(cv2.CAP_PROP_FRAME_COUNT) >= 10

@@ -132,3 +132,24 @@ def test_plan_only_changes_nothing(quick_run, tmp_path, tool):
     assert proc.returncode == 0, proc.stderr
     assert "to run:   train_ddpm, eval_ddpm_nfe100_ddpm, eval_ddpm_nfe4_ddim" in proc.stdout
     assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == before
+
+
+def test_changed_scene_redoes_everything_and_reaches_demos_and_evaluations(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run", demos=False)  # the demos job would delete the shared ones
+    cfg = quick_config()
+    scene = dataclasses.replace(cfg.sim.scene, mug_x_m=(0.66, 0.68))
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, scene=scene))
+    job = MainJob(cfg, out, echo=quiet)
+    jobs = job.plan()
+    # The scene is part of what the demos and the evaluations were made from: nothing is reused.
+    assert names(jobs)[0] == "demos" and job.skipped == []
+    demos, evals = jobs[0], [j for j in jobs if j.name.startswith("eval_")]
+    sim_file = out / "sim_config.yaml"
+    for j in [demos, *evals]:
+        assert j.argv[j.argv.index("--sim-config") + 1] == str(sim_file)
+    assert (out / "stages" / "demos.json").exists()  # planning touches nothing ...
+    demos.prepare()  # ... the job writes the file when it starts
+    from tp_wam_bridge.sim.config import load_sim_config
+
+    assert load_sim_config(sim_file).scene.mug_x_m == (0.66, 0.68)
+    assert not (out / "stages" / "demos.json").exists()  # and its stale marker went with it

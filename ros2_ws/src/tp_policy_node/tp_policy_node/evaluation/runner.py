@@ -184,6 +184,7 @@ def evaluate(
             "dataset": (meta.get("dataset") or {}).get("path"),
         },
         "config": to_dict(config),
+        "sim_config": to_dict(sim_config),  # the scene distribution the episodes were drawn from
         "nfe": config.nfe if config.nfe is not None else policy.model.method.default_nfe,
         "sampler": config.sampler or policy.config.inference.sampler or policy.model.method.default_sampler,
         "seeds": {"first": seeds[0], "last": seeds[-1], "demo_seeds_known": len(seed_check.demo_seeds.seeds),

@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_wam_bridge.config_io import ConfigError
+from tp_wam_bridge.sim.config import SimCellConfig
 
 METHODS = ("temporal", "cfm", "ddpm")
 METHOD_LABELS = {"temporal": "TP", "cfm": "CFM", "ddpm": "DDPM"}
@@ -98,6 +99,9 @@ def _default_runs() -> tuple[EvalRun, ...]:
 class MainJobConfig:
     name: str = "full"
     spec: str = "cell_sim"
+    # The simulated cell of the demos and of every evaluation (scene region, dynamics, cameras); a YAML names
+    # only what differs, e.g. `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
+    sim: SimCellConfig = field(default_factory=SimCellConfig)
     demos: DemosConfig = field(default_factory=DemosConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0))

@@ -25,6 +25,7 @@ from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
 from tp_policy_node.pipeline.jobs import Job, run_jobs
 from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
 from tp_wam_bridge.config_io import atomic_write_text, read_mapping, save_json, save_yaml, to_dict
+from tp_wam_bridge.sim.config import SimCellConfig
 
 TOOLS = Path(__file__).resolve().parents[5] / "tools"  # the checkout's tools/ (editable install)
 
@@ -50,9 +51,12 @@ class Stage:
 
 class StageGraph:
     def __init__(self, out_dir: str | Path, spec: str = "cell_sim", cores: int = 2,
-                 echo: Callable[[str], None] = print):
+                 echo: Callable[[str], None] = print, sim: SimCellConfig | None = None):
         self.out = Path(out_dir)
         self.spec = spec
+        # The simulated cell of the demos and of every evaluation (None: the built-in one); one file for both,
+        # so the policies are evaluated on the very scene distribution they were shown.
+        self.sim = sim
         self.cores = cores
         self.echo = echo
         self.store = StageStore(self.out)
@@ -68,6 +72,23 @@ class StageGraph:
     def fp(self, name: str) -> str:
         return self.stages[name].fingerprint
 
+    @property
+    def sim_config_path(self) -> Path:
+        return self.out / "sim_config.yaml"
+
+    def _sim_args(self) -> list[str]:
+        """The --sim-config arguments of a tool (and the file they name, written when a job starts)."""
+        if self.sim is None:
+            return []
+        return ["--sim-config", str(self.sim_config_path)]
+
+    def _write_sim_config(self) -> None:
+        if self.sim is not None:
+            save_yaml(self.sim, self.sim_config_path)
+
+    def _sim_record(self):
+        return None if self.sim is None else to_dict(self.sim)
+
     def _add(self, stage: Stage) -> Stage:
         if stage.name in self.stages:
             raise PipelineError(f"stage {stage.name!r} defined twice")
@@ -79,7 +100,7 @@ class StageGraph:
 
     # ------------------------------------------------------------------------------------------ stage kinds
     def demos(self, name: str, cfg: DemosConfig, folder: Path) -> Stage:
-        fp = fingerprint("demos", self.spec, to_dict(cfg))
+        fp = fingerprint("demos", self.spec, to_dict(cfg), self._sim_record())
 
         def build(stage: Stage) -> Job:
             partial = folder.with_name(folder.name + ".partial")
@@ -90,10 +111,11 @@ class StageGraph:
                 if folder.exists():
                     shutil.rmtree(folder)
                 partial.parent.mkdir(parents=True, exist_ok=True)
+                self._write_sim_config()
 
             argv = tool("sim_demos.py") + ["--episodes", str(cfg.episodes), "--style", cfg.style, "--out",
                                            str(partial), "--seed", str(cfg.seed), "--workers", str(cfg.workers),
-                                           "--spec", self.spec]
+                                           "--spec", self.spec, *self._sim_args()]
             mark = self._marker(stage)
 
             def finish(job: Job) -> None:
@@ -158,7 +180,8 @@ class StageGraph:
     def evaluation(self, name: str, train_stage: str, run: EvalRun, base: EvalConfig, out: Path,
                    checkpoint: str | None = None) -> Stage:
         """checkpoint: a step folder name under the run's checkpoints (None: the run's latest)."""
-        fp = fingerprint("eval", self.fp(train_stage), to_dict(base), to_dict(run), self.spec, checkpoint)
+        fp = fingerprint("eval", self.fp(train_stage), to_dict(base), to_dict(run), self.spec, checkpoint,
+                         self._sim_record())
         run_dir = self.stages[train_stage].artifact
 
         def build(stage: Stage) -> Job:
@@ -172,10 +195,11 @@ class StageGraph:
                 shutil.rmtree(out, ignore_errors=True)  # an unmarked evaluation is redone from scratch
                 out.mkdir(parents=True, exist_ok=True)
                 save_yaml(cfg, cfg_path)
+                self._write_sim_config()
 
             ckpt = run_dir / "checkpoints" / checkpoint if checkpoint else run_dir
             argv = tool("evaluate.py") + ["--ckpt", str(ckpt), "--config", str(cfg_path), "--out", str(out),
-                                          "--spec", self.spec, "--quiet"]
+                                          "--spec", self.spec, "--quiet", *self._sim_args()]
             return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage),
                        prepare=prepare)
 

@@ -2,6 +2,7 @@
 
 Output folder (default runs/demo/):
     main_job.yaml                 the resolved configuration
+    sim_config.yaml               the simulated cell of the demos and of the evaluations (config.sim)
     demos/                        the demo bags (tools/sim_demos.py), renamed into place when all are written
     data/demos.hdf5               the dataset (tools/convert_bags.py) + its summary
     train/<method>/               training runs (tools/train.py): checkpoints, log.csv, loss.png
@@ -30,7 +31,7 @@ class MainJob:
     def __init__(self, config: MainJobConfig, out_dir: str | Path, echo: Callable[[str], None] = print):
         self.config = config
         self.out = Path(out_dir)
-        self.graph = StageGraph(self.out, config.spec, config.cores, echo)
+        self.graph = StageGraph(self.out, config.spec, config.cores, echo, sim=config.sim)
         g = self.graph
         g.demos("demos", config.demos, self.demos_dir)
         g.dataset("dataset", "demos", self.dataset)
