@@ -211,3 +211,27 @@ def test_velocity_projected_source_starts_on_the_target_for_constant_velocity():
     method = TemporalInterpolant(eps=1.0, source="velocity_projected", shift_steps=w.shift)
     torch.testing.assert_close(method.source(x0), x1)
     assert float((x1 - x0).abs().max()) > 0.4
+
+
+def test_time_aligned_source_puts_each_row_at_its_target_time():
+    """Beyond the paper: the rows of x1 that are already known (the overlap) come out exactly, the future rows
+    start from the newest state held; for an arm at rest the source is x1 itself."""
+    from tp_policy_node.data.windows import source_indices, target_indices
+    from tp_policy_node.generative.temporal import time_aligned_source
+    from tp_wam_bridge.cell_spec import WindowSpec
+
+    w = WindowSpec()
+    s = torch.randn(100, 3, dtype=torch.float64).cumsum(0)
+    t = 50
+    x0 = s[source_indices(t, 100, w)][None]
+    x1 = s[target_indices(t, 100, w)][None]
+    aligned = time_aligned_source(x0, w.shift)
+    assert aligned.shape == x0.shape
+    torch.testing.assert_close(aligned[0, : w.overlap], x1[0, : w.overlap])  # s[t-1], s[t]
+    torch.testing.assert_close(aligned[0, w.overlap:], s[t].expand(w.horizon - w.overlap, 3))
+    method = TemporalInterpolant(eps=0.1, source="aligned", shift_steps=w.shift)
+    torch.testing.assert_close(method.source(x0), aligned)
+    rest = s[t].expand(1, w.horizon, 3)
+    torch.testing.assert_close(time_aligned_source(rest, w.shift), rest)
+    with pytest.raises(ValueError, match="unknown source"):
+        TemporalInterpolant(source="shifted")

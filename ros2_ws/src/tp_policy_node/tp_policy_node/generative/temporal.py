@@ -29,7 +29,7 @@ from tp_policy_node.generative.base import (
     randn,
 )
 
-SOURCES = ("history", "velocity_projected")
+SOURCES = ("history", "velocity_projected", "aligned")
 
 
 def interpolant(x0: torch.Tensor, x1: torch.Tensor, lam: torch.Tensor, z: torch.Tensor, eps: float) -> torch.Tensor:
@@ -84,6 +84,19 @@ def velocity_projected_source(history: torch.Tensor, shift_steps: int) -> torch.
     return history + shift_steps * velocity
 
 
+def time_aligned_source(history: torch.Tensor, shift_steps: int) -> torch.Tensor:
+    """Beyond the paper: the history window moved onto the target's time steps. x1 covers s[t-H+1+d .. t+d]; row
+    i of this source is the known state at that same time, s[t-H+1+d+i], for the rows up to now, and the newest
+    state s_t held for the future rows. The flow then starts where each row of x1 already is (the overlap rows
+    exactly, the near future nearly), instead of d steps back in time. history: (B, H, D)."""
+    h = history.shape[1]
+    d = min(max(int(shift_steps), 0), h)
+    if d == 0:
+        return history
+    held = history[:, -1:].expand(-1, d, -1)
+    return torch.cat([history[:, d:], held], dim=1)
+
+
 class TemporalInterpolant(GenerativeMethod):
     """Temporal Policy's generative method. eps: the training noise scale (paper's epsilon)."""
 
@@ -109,6 +122,8 @@ class TemporalInterpolant(GenerativeMethod):
         """The generative source x0 made from the normalized state history (B, H, D)."""
         if self.source_kind == "velocity_projected":
             return velocity_projected_source(history, self.shift_steps)
+        if self.source_kind == "aligned":
+            return time_aligned_source(history, self.shift_steps)
         return history
 
     # ------------------------------------------------------------------ training

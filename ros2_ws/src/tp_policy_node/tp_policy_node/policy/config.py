@@ -25,7 +25,7 @@ PRESETS = ("cpu", "paper", "dp")
 class MethodConfig:
     name: MethodName = "temporal"
     eps: float = 1.0  # Temporal Policy's training noise scale epsilon (the paper does not state it)
-    source: Literal["history", "velocity_projected"] = "history"  # velocity_projected: beyond the paper
+    source: Literal["history", "velocity_projected", "aligned"] = "history"  # the last two: beyond the paper
     ddpm_train_steps: int = 100
     ddpm_clip_sample: float | None = None
 
