@@ -220,6 +220,9 @@ def main() -> int:
         "overruns": timing.overruns,
         "missed_deadlines": timing.missed_deadlines,
         "late_over_2ms": int(np.count_nonzero(lateness > 0.002)),
+        # When the worst stalls happened (loop time [s], lateness [ms]): a cluster at one moment points at its cause.
+        "worst_late": [(round(float(rec.column("deadline_s")[i]), 3), round(float(lateness[i]) * 1e3, 2))
+                       for i in np.argsort(lateness)[::-1][:8] if lateness[i] > 0.002],
         "period_error_s": stats(period_err),
         "lateness_s": stats(lateness),
         "loop_compute_s": stats(compute),
@@ -246,6 +249,9 @@ def main() -> int:
     print(f"| cycles run / deadlines skipped | {timing.cycles} / {timing.missed_deadlines} |")
     print(f"| overruns (compute past the next deadline) | {timing.overruns} |")
     print(f"| cycles late by > 2 ms | {result['late_over_2ms']} |")
+    if result["worst_late"]:
+        worst = ", ".join(f"{t:.2f}: {ms:.1f}" for t, ms in result["worst_late"])
+        print(f"| worst late cycles (t s: ms late) | {worst} |")
     print(f"| period error p50 / p99 / max [us] | {fmt(result['period_error_s']).replace(' | ', ' / ')} |")
     print(f"| start lateness p50 / p99 / max [us] | {fmt(result['lateness_s']).replace(' | ', ' / ')} |")
     print(f"| loop compute (core + simulated arms) p50 / p99 / max [us] | "

@@ -110,3 +110,39 @@ def test_config_errors_name_the_key(tmp_path):
         load_bridge_config(path)
     path.write_text("executor:\n  chunk_timeout_s: 0.3\n")
     assert load_bridge_config(path).executor.chunk_timeout_s == 0.3
+
+
+def test_the_loop_runs_the_garbage_collector_in_its_slack_and_hands_it_back():
+    import gc
+    import weakref
+
+    freed = []
+
+    class Litter:
+        """A controller that leaves one reference cycle per cycle (what callbacks and closures do)."""
+
+        def __init__(self):
+            self.gc_on = []
+
+        def control(self, state):
+            self.gc_on.append(gc.isenabled())
+            a, b = [], []
+            a.append(b)
+            b.append(a)
+            holder = type("Cycle", (), {})()
+            holder.ref = a
+            a.append(holder)
+            weakref.finalize(holder, freed.append, 1)
+
+    controller = Litter()
+    loop = ControlLoop(_Nothing(), controller, 0.002, spin_s=0.0005)
+    assert gc.isenabled()
+    loop.run_realtime(duration_s=0.3)
+    # While it ran, Python's automatic collection was off, and the loop collected the cycles itself.
+    assert controller.gc_on and not any(controller.gc_on)
+    assert loop.gc_collections >= 3 and len(freed) > loop.cycles // 2
+    # Afterwards the collector is Python's again, with nothing left frozen.
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    uncontrolled = ControlLoop(_Nothing(), Litter(), 0.002, gc_control=False)
+    uncontrolled.run_realtime(duration_s=0.05)
+    assert uncontrolled.gc_collections == 0 and all(uncontrolled.controller.gc_on)

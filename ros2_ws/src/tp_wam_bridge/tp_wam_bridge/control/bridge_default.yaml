@@ -57,4 +57,5 @@ arbitration:
   auto_resume_teleop: true
   follower_timeout_s: 0.05
 hand: {max_velocity_rad_s: null, command_timeout_s: 0.0}
-loop: {rate_hz: null, spin_s: 0.0004, record_cycles: 60000, late_threshold_s: 0.002, cpu: null, realtime_priority: null}
+loop: {rate_hz: null, spin_s: 0.0004, record_cycles: 60000, late_threshold_s: 0.002, cpu: null, realtime_priority: null,
+       gc_control: true}

@@ -195,6 +195,7 @@ class LoopConfig:
     late_threshold_s: float = 0.002  # a cycle starting later than this after its deadline counts as late
     cpu: int | None = None  # pin the loop's thread to this CPU (Linux), None: leave it to the scheduler
     realtime_priority: int | None = None  # SCHED_FIFO priority for the loop thread, None: normal
+    gc_control: bool = True  # the loop runs Python's garbage collector in its slack (loop.py), not Python
 
     def validate(self) -> None:
         if self.rate_hz is not None and not self.rate_hz > 0:

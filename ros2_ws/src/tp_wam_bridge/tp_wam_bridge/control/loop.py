@@ -7,6 +7,10 @@ The same `cycle()` runs in both modes:
   monotonic clock, so errors never accumulate (no drift). Each wait sleeps until `spin_s` before the deadline
   and busy-waits the rest (the OS wakes a sleeper up to a few 100 us late). A cycle that overruns the next
   deadline is counted, and the deadlines it missed are skipped (no burst of catch-up cycles).
+  Python's cyclic garbage collector is the loop's to run (`gc_control`): the objects that exist when the loop
+  starts are frozen out of it, automatic collection is off while the loop runs, and the young generations are
+  collected by the loop itself in the slack before a deadline (tens of microseconds each), never in the middle
+  of a cycle. An automatic full collection of a process holding torch, ROS and the models takes milliseconds.
 
 The timing record keeps, per cycle: the lateness of its start after its deadline, its period error (start to
 start minus the nominal period) and its compute time; `timing()` summarises them.
@@ -14,6 +18,7 @@ start minus the nominal period) and its compute time; `timing()` summarises them
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import sys
@@ -63,6 +68,7 @@ class ControlLoop:
         late_threshold_s: float = 0.002,
         cpu: int | None = None,
         realtime_priority: int | None = None,
+        gc_control: bool = True,
         on_cycle: Callable[[CellState, CellCommand], None] | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ):
@@ -73,6 +79,8 @@ class ControlLoop:
         self.late_threshold_s = float(late_threshold_s)
         self.cpu = cpu
         self.realtime_priority = realtime_priority
+        self.gc_control = bool(gc_control)
+        self.gc_collections = 0
         self.on_cycle = on_cycle
         self._clock_ns = clock_ns
         self.record = RingRecord(TIMING_COLUMNS, record_cycles)
@@ -89,7 +97,7 @@ class ControlLoop:
         """Build from a control.config.LoopConfig."""
         return cls(backend, controller, period_s, spin_s=loop_config.spin_s, record_cycles=loop_config.record_cycles,
                    late_threshold_s=loop_config.late_threshold_s, cpu=loop_config.cpu,
-                   realtime_priority=loop_config.realtime_priority, **kwargs)
+                   realtime_priority=loop_config.realtime_priority, gc_control=loop_config.gc_control, **kwargs)
 
     # ------------------------------------------------------------------------------------------ one cycle
     def cycle(self) -> CellCommand:
@@ -139,9 +147,27 @@ class ControlLoop:
     def run_realtime(self, duration_s: float | None = None) -> None:
         """Run against absolute deadlines in this thread, until stop() or for duration_s."""
         self._prepare_thread()
+        managed_gc = self.gc_control and gc.isenabled()
+        if managed_gc:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        try:
+            self._run_realtime(duration_s, managed_gc)
+        finally:
+            if managed_gc:
+                gc.unfreeze()
+                gc.enable()
+
+    # Young-generation collections in the slack: at most one per GC_EVERY cycles, when this much time is left.
+    GC_EVERY = 25
+    GC_SLACK_NS = 1_000_000
+
+    def _run_realtime(self, duration_s: float | None, managed_gc: bool) -> None:
         period_ns = int(round(self.period_s * 1e9))
         spin_ns = int(self.spin_s * 1e9)
         clock = self._clock_ns
+        since_gc = 0
         t0 = clock() + period_ns
         deadline = t0
         end = None if duration_s is None else t0 + int(duration_s * 1e9)
@@ -149,6 +175,12 @@ class ControlLoop:
         while not self._stop.is_set():
             if end is not None and deadline >= end:
                 break
+            since_gc += 1
+            if managed_gc and since_gc >= self.GC_EVERY and deadline - clock() > self.GC_SLACK_NS + spin_ns:
+                # Generation 1 now and then (it holds what survived generation 0), generation 0 otherwise.
+                gc.collect(1 if self.gc_collections % 20 == 19 else 0)
+                self.gc_collections += 1
+                since_gc = 0
             start = self._wait_until(deadline, spin_ns)
             self.cycle()
             done = clock()
@@ -176,9 +208,11 @@ class ControlLoop:
                 time.sleep((remaining - spin_ns) * 1e-9)
 
     def _prepare_thread(self) -> None:
-        # Other Python threads (ROS callbacks) hold the GIL for up to the switch interval (5 ms by default).
-        if sys.getswitchinterval() > self.period_s / 4:
-            sys.setswitchinterval(self.period_s / 4)
+        # Other Python threads (ROS callbacks, the publisher) hold the GIL for up to the switch interval (5 ms by
+        # default) before the loop's thread gets it back: that interval is a floor under the loop's jitter, so it
+        # is cut to a twentieth of the period (100 us at 500 Hz).
+        if sys.getswitchinterval() > self.period_s / 20:
+            sys.setswitchinterval(self.period_s / 20)
         if self.cpu is not None and hasattr(os, "sched_setaffinity"):
             try:
                 os.sched_setaffinity(0, {int(self.cpu)})
