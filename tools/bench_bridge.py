@@ -130,6 +130,33 @@ def fmt(d: dict, keys=("p50", "p99", "max")) -> str:
     return " | ".join(f"{d[k] * US:.0f}" for k in keys)
 
 
+def spin_check(seconds: float) -> dict | None:
+    """Gaps in a loop that does nothing but read the clock: stalls of the (virtual) CPU itself, not of the code."""
+    if seconds <= 0:
+        return None
+    steal0 = _steal_jiffies()
+    gaps = []
+    end = time.perf_counter() + seconds
+    prev = time.perf_counter()
+    while prev < end:
+        now = time.perf_counter()
+        if now - prev > 0.001:
+            gaps.append(now - prev)
+        prev = now
+    steal = _steal_jiffies()
+    return {"seconds": seconds, "gaps_over_1ms": len(gaps), "gaps_over_2ms": sum(g > 0.002 for g in gaps),
+            "worst_gap_ms": round(max(gaps, default=0.0) * 1e3, 2),
+            "steal_ms": None if steal is None or steal0 is None else (steal - steal0) * 10}
+
+
+def _steal_jiffies() -> int | None:
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 # ------------------------------------------------------------------------------------------------ main
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -140,6 +167,9 @@ def main() -> int:
     parser.add_argument("--spin-us", type=float, default=None, help="busy-wait before each deadline [us]")
     parser.add_argument("--config", default=None, help="bridge YAML (default: the built-in one)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
+    parser.add_argument("--spin-check-s", type=float, default=10.0,
+                        help="after the loop, with the load still running: seconds of a bare clock-reading spin "
+                             "on the loop's CPU, counting its gaps (what the machine itself steals; 0: skip)")
     args = parser.parse_args()
 
     spec = load_cell_spec("cell_sim")
@@ -194,6 +224,7 @@ def main() -> int:
     wall = time.monotonic() - t0
     publisher.stop.set()
     inferences = counter.value - warm
+    machine_gaps = spin_check(args.spin_check_s)
     stop.set()
     if load is not None:
         load.join(5.0)
@@ -230,6 +261,7 @@ def main() -> int:
         "chunks_accepted": core.status().chunks_accepted,
         "chunks_rejected": core.status().chunks_rejected,
         "modes": [f"{c.mode.name} at {c.t_s - t_sim0:.2f} s ({c.reason})" for c in core.mode_history()],
+        "machine_gaps": machine_gaps,
     }
     for mode in (Mode.TELEOP, Mode.POLICY):
         sel = cycle_modes == int(mode)
@@ -267,6 +299,11 @@ def main() -> int:
     print()
     print(f"mode changes: {result['modes']}; chunks accepted {result['chunks_accepted']}, "
           f"rejected {result['chunks_rejected']}")
+    if machine_gaps is not None:
+        steal = "" if machine_gaps["steal_ms"] is None else f", CPU steal {machine_gaps['steal_ms']} ms"
+        print(f"machine check (bare spin on the loop's CPU for {machine_gaps['seconds']:.0f} s, same load): "
+              f"{machine_gaps['gaps_over_1ms']} gaps > 1 ms, {machine_gaps['gaps_over_2ms']} > 2 ms, worst "
+              f"{machine_gaps['worst_gap_ms']} ms{steal}")
     target_ok = result["period_error_s"]["p99"] <= 0.0003 and result["late_over_2ms"] == 0
     print(f"target (period error p99 <= 300 us, no cycle late by > 2 ms): {'met' if target_ok else 'NOT met'}")
     if args.json:
