@@ -85,13 +85,13 @@ class PolicyNode(LifecycleNode):
         self.get_logger().info(f"parameters now: nfe={new.nfe} sampler={new.sampler or 'default'} "
                                f"noise_scale={new.noise_scale} execute_steps={new.execute_steps or 'checkpoint'}")
 
-    def _settings(self) -> TickSettings:
-        p = self.params
+    def _settings(self, p=None, policy=None, spec=None) -> TickSettings:
+        p, policy, spec = p or self.params, policy or self.policy, spec or self.spec
         return TickSettings(
             nfe=p.nfe,
             sampler=p.sampler or None,
-            noise_scale=noise_scale_for(p, default_sampler(self.policy)),
-            execute_steps=execute_steps_for(p, self.spec, self.policy.execute_steps),
+            noise_scale=noise_scale_for(p, default_sampler(policy)),
+            execute_steps=execute_steps_for(p, spec, policy.execute_steps),
             max_input_delay_s=p.max_input_delay_s,
         )
 
@@ -215,15 +215,18 @@ class PolicyNode(LifecycleNode):
 
     # ------------------------------------------------------------------ the tick
     def _tick(self) -> None:
-        if self.ticker is None or self.params is None:
+        # Local references: deactivate/cleanup run on the default group and may clear these mid-tick.
+        ticker, publisher = self.ticker, self._chunk_pub
+        params, policy, spec = self.params, self.policy, self.spec
+        if ticker is None or publisher is None or params is None or policy is None or spec is None:
             return
-        outcome = self.ticker.tick(self._settings())
+        outcome = ticker.tick(self._settings(params, policy, spec))
         if outcome.chunk is not None:
             chunk = outcome.chunk
             msg = chunk_to_msg(self.factory, chunk)
             # latency up to the publish call, conversion included (ActionChunk.inference_latency_s)
             msg.inference_latency_s = max(chunk.inference_latency_s, self._now_s() - chunk.stamp_s)
-            self._chunk_pub.publish(msg)
+            publisher.publish(msg)
             self.throttle.clear()
         elif outcome.problem is not None:
             suffix = self.throttle.check(outcome.key, self._now_s())
