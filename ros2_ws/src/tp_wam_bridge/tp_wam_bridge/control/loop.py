@@ -10,7 +10,7 @@ The same `cycle()` runs in both modes:
   Python's cyclic garbage collector is the loop's to run (`gc_control`): the objects that exist when the loop
   starts are frozen out of it, automatic collection is off while the loop runs, and the young generations are
   collected by the loop itself in the slack before a deadline (tens of microseconds each), never in the middle
-  of a cycle. An automatic full collection of a process holding torch, ROS and the models takes milliseconds.
+  of a cycle; the whole heap every ten minutes or so. An automatic full collection of a process holding torch, ROS and the models takes milliseconds.
 
 The timing record keeps, per cycle: the lateness of its start after its deadline, its period error (start to
 start minus the nominal period) and its compute time; `timing()` summarises them.
@@ -177,8 +177,10 @@ class ControlLoop:
                 break
             since_gc += 1
             if managed_gc and since_gc >= self.GC_EVERY and deadline - clock() > self.GC_SLACK_NS + spin_ns:
-                # Generation 1 now and then (it holds what survived generation 0), generation 0 otherwise.
-                gc.collect(1 if self.gc_collections % 20 == 19 else 0)
+                # Generation 0 each time, 1 every 20th (about a second), the rest of the heap every 12000th
+                # (about 10 minutes; a long-running node must not keep its cyclic garbage forever).
+                n = self.gc_collections
+                gc.collect(2 if n % 12000 == 11999 else 1 if n % 20 == 19 else 0)
                 self.gc_collections += 1
                 since_gc = 0
             start = self._wait_until(deadline, spin_ns)
