@@ -350,7 +350,7 @@ class BridgeCore:
         last = self._last_ref
         seed_q = fol.q_rad.copy() if last is None else last.q_rad.copy()
         seed_dq = np.zeros_like(seed_q) if last is None else last.dq_rad_s.copy()
-        if not (np.all(np.isfinite(seed_q)) and np.all(np.isfinite(seed_dq))):
+        if not (np.isfinite(seed_q).all() and np.isfinite(seed_dq).all()):
             seed_q, seed_dq = fol.q_rad.copy(), np.zeros_like(fol.q_rad)
         if change.previous == Mode.POLICY:
             self.executor.deactivate()
@@ -409,7 +409,7 @@ class BridgeCore:
 
     # ================================================================================== helpers
     def _last_finite(self, which: str, arm: ArmState) -> ArmState | None:
-        if np.all(np.isfinite(arm.q_rad)) and np.all(np.isfinite(arm.dq_rad_s)):
+        if np.isfinite(arm.q_rad).all() and np.isfinite(arm.dq_rad_s).all():
             self._finite[which] = arm
             return arm
         return self._finite.get(which)

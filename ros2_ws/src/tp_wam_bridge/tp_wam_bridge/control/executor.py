@@ -145,7 +145,7 @@ class ChunkExecutor:
             raise ChunkRejected("malformed", f"step_period_s {chunk.step_period_s} must be finite and > 0")
         if not math.isfinite(chunk.stamp_s):
             raise ChunkRejected("malformed", f"stamp {chunk.stamp_s} is not finite")
-        if not np.all(np.isfinite(pos)):
+        if not np.isfinite(pos).all():
             bad = np.argwhere(~np.isfinite(pos))[0]
             raise ChunkRejected("non_finite", f"row {bad[0]} column {names[bad[1]]!r} is {pos[bad[0], bad[1]]}")
         arm = pos[:, arm_cols]

@@ -62,4 +62,4 @@ class LinkMonitor:
 
 
 def _finite(sample: ArmState) -> bool:
-    return bool(np.all(np.isfinite(sample.q_rad)) and np.all(np.isfinite(sample.dq_rad_s)))
+    return bool(np.isfinite(sample.q_rad).all() and np.isfinite(sample.dq_rad_s).all())

@@ -10,7 +10,8 @@ The same `cycle()` runs in both modes:
   Python's cyclic garbage collector is the loop's to run (`gc_control`): the objects that exist when the loop
   starts are frozen out of it, automatic collection is off while the loop runs, and the young generations are
   collected by the loop itself in the slack before a deadline (tens of microseconds each), never in the middle
-  of a cycle; the whole heap every ten minutes or so. An automatic full collection of a process holding torch, ROS and the models takes milliseconds.
+  of a cycle; the whole heap every ten minutes or so. An automatic full collection of a process holding torch,
+  ROS and the models takes milliseconds, at any moment.
 
 The timing record keeps, per cycle: the lateness of its start after its deadline, its period error (start to
 start minus the nominal period) and its compute time; `timing()` summarises them.

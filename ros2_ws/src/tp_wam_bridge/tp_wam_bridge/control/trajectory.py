@@ -73,7 +73,7 @@ class JerkLimitedStream:
         q = np.array(q_rad, dtype=np.float64).reshape(self.dof)
         dq = np.zeros(self.dof) if dq_rad_s is None else np.array(dq_rad_s, dtype=np.float64).reshape(self.dof)
         ddq = np.zeros(self.dof) if ddq_rad_s2 is None else np.array(ddq_rad_s2, dtype=np.float64).reshape(self.dof)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(ddq))):
+        if not (np.isfinite(q).all() and np.isfinite(dq).all() and np.isfinite(ddq).all()):
             raise TrajectoryError(f"cannot seed a trajectory at a non-finite state q={q}, dq={dq}")
         self._q, self._dq, self._ddq = q, dq, ddq
         self._stopped = False
@@ -100,7 +100,7 @@ class JerkLimitedStream:
         inp = self._inp
         tq = np.asarray(target_q, dtype=np.float64).reshape(self.dof)
         tdq = np.zeros(self.dof) if target_dq is None else np.asarray(target_dq, dtype=np.float64).reshape(self.dof)
-        if not (np.all(np.isfinite(tq)) and np.all(np.isfinite(tdq))):
+        if not (np.isfinite(tq).all() and np.isfinite(tdq).all()):
             raise TrajectoryError(f"non-finite trajectory target {tq} / {tdq}")
         # A target velocity beyond the limit makes ruckig refuse the whole input, and one exactly at the limit
         # leaves it no margin (infeasible profiles from a state accelerating toward it): stay just inside.

@@ -47,13 +47,13 @@ def damped_pseudo_inverse(jac: np.ndarray, singular_threshold: float, max_dampin
 
     Returns (J^#, smallest singular value).
     """
-    u, s, vt = np.linalg.svd(jac)
-    s_min = float(s[-1])
-    lam2 = 0.0
+    # V diag(s / (s^2 + lam^2)) U^T = (J^T J + lam^2 I)^-1 J^T: the same inverse from one symmetric eigenvalue
+    # solve and one linear solve, cheaper than an SVD at 500 Hz.
+    jtj = jac.T @ jac
+    s_min = math.sqrt(max(float(np.linalg.eigvalsh(jtj)[0]), 0.0))
     if s_min < singular_threshold:
-        lam2 = (1.0 - (s_min / singular_threshold) ** 2) * max_damping**2
-    inv = vt.T @ np.diag(s / (s**2 + lam2)) @ u.T
-    return inv, s_min
+        jtj = jtj + (1.0 - (s_min / singular_threshold) ** 2) * max_damping**2 * np.eye(jac.shape[1])
+    return np.linalg.solve(jtj, jac.T), s_min
 
 
 class WristOrientationMap:
