@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from tp_policy_node.train.trainer import Trainer
 
 TOOLS = Path(__file__).resolve().parents[2] / "tools"
@@ -38,7 +40,31 @@ def test_offline_eval_prints_metrics_and_refuses_other_data(tmp_path, learn, sim
     assert coupling["independent_gaussian_2HD"] == 2 * 16 * 9 and coupling["temporal"] > 0
     assert result["offline"]["straightness_joint_normalized"]["mean"] >= 1.0
     assert "transport_ee" in result["offline"]  # the WAM follower's forward kinematics were used
+    rows = result["offline"]["ee_error_m_per_row"]
+    assert set(rows) == {"policy", "hold", "constant_velocity"} and all(len(v) == 16 for v in rows.values())
+    assert rows["hold"][0] == rows["hold"][1] == 0.0  # the overlap rows are known states
     other = learn.write_dataset(tmp_path / "o.hdf5", learn.tiny_spec(sim_spec_dict, size=20), demos=2, length=30)
     bad = run_tool(TOOLS / "offline_eval.py", "--ckpt", tmp_path / "run", "--data", other)
     assert bad.returncode == 2
     assert "does not fit checkpoint" in bad.stderr and "cameras (name, h, w)" in bad.stderr
+
+
+def test_model_free_references_are_exact_for_uniform_motion():
+    """Row i of a chunk is s_t + (i - o + 1) steps: extrapolating a uniform motion at its last velocity is the
+    truth itself, holding the newest state falls behind by one step per row."""
+    from tp_policy_node.data.windows import source_indices, target_indices
+    from tp_policy_node.metrics.offline import _ee_error_per_row, _references
+    from tp_wam_bridge.cell_spec import WindowSpec
+    from tp_wam_bridge.model.wam import follower_model
+
+    w = WindowSpec()
+    s = 0.2 + np.arange(60)[:, None] * np.array([0.01, -0.005, 0.004, 0.006, 0.0, 0.003, 0.002, 0.0, 0.0])
+    t = 30
+    history, truth = s[source_indices(t, 60, w)], s[target_indices(t, 60, w)]
+    refs = _references(truth + 0.05, history, w.overlap)
+    np.testing.assert_allclose(refs["constant_velocity"], truth, atol=1e-12)
+    np.testing.assert_allclose(refs["hold"][: w.overlap], truth[: w.overlap])
+    fk = follower_model().fk
+    hold = _ee_error_per_row(refs["hold"], truth, fk, range(7))
+    assert hold[1] == 0.0 and np.all(np.diff(hold[1:]) > 0)
+    assert _ee_error_per_row(refs["constant_velocity"], truth, fk, range(7)).max() < 1e-9

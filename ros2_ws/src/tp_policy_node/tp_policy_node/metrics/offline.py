@@ -5,6 +5,10 @@ very windowing) and its chunk is compared with the recorded target x1 = s[t-o+1 
 x1[o .. o+K-1] and on the whole chunk, in the state's units and in normalized units. With `trajectory=True`
 the integration trajectory gives the transport cost and straightness (normalized joint space, and the
 end-effector via `fk` when given).
+
+With `fk`, the end-effector position error per chunk row (how far ahead the policy is right, in metres) comes
+with two model-free references on the same ticks: holding the newest state, and extrapolating it at its last
+velocity. A policy worse than "hold" one step ahead has a noise floor that the closed loop will show as jitter.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ def evaluate_offline(
     exec_sq, chunk_sq, exec_norm_sq = [], [], []
     joint_cost, joint_straight, pose_cost, pose_straight = [], [], [], []
     latencies = []
+    ee_rows = {"policy": [], "hold": [], "constant_velocity": []}
     count = 0
     for demo in demos:
         for t in sample_ticks(len(demo), layout.windows)[::stride]:
@@ -60,6 +65,8 @@ def evaluate_offline(
                 c, s = pose_transport_cost(q, fk)
                 pose_cost.append(c)
                 pose_straight.append(s)
+                for key, chunk in _references(out.positions, obs.state_history, layout.windows.overlap).items():
+                    ee_rows[key].append(_ee_error_per_row(chunk, truth, fk, joint_columns))
             count += 1
     if count == 0:
         raise ValueError("offline evaluation: no ticks to evaluate (demos too short for the windows?)")
@@ -80,4 +87,22 @@ def evaluate_offline(
     if fk is not None:
         result["transport_ee"] = summarize(pose_cost)
         result["straightness_ee"] = summarize(pose_straight)
+        result["ee_error_m_per_row"] = {k: np.mean(v, axis=0).round(5).tolist() for k, v in ee_rows.items()}
     return result
+
+
+def _references(positions: np.ndarray, history: np.ndarray, overlap: int) -> dict[str, np.ndarray]:
+    """The policy's chunk and the two model-free chunks on the same rows (row o-1 is the newest state s_t)."""
+    h = positions.shape[0]
+    steps = (np.arange(h) - (overlap - 1))[:, None]  # row i is s_t + steps[i] periods
+    last, velocity = history[-1], history[-1] - history[-2]
+    past = history[len(history) - overlap:]  # the overlap rows are known states
+    hold = np.repeat(last[None], h, axis=0)
+    extrapolated = last + steps * velocity
+    hold[:overlap] = extrapolated[:overlap] = past
+    return {"policy": positions, "hold": hold, "constant_velocity": extrapolated}
+
+
+def _ee_error_per_row(chunk: np.ndarray, truth: np.ndarray, fk: ForwardKinematics, columns) -> np.ndarray:
+    cols = list(columns)
+    return np.array([np.linalg.norm(fk(a[cols])[0] - fk(b[cols])[0]) for a, b in zip(chunk, truth)])
