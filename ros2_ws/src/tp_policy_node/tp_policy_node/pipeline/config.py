@@ -40,7 +40,9 @@ class TrainingConfig:
     seed: int = 0
     time_limit_s: float | None = None  # per run: stop early with a checkpoint (the cosine schedule spans steps)
     set: dict[str, Any] = field(default_factory=dict)  # train.py --set KEY=VALUE for every method
-    method_set: dict[str, dict[str, Any]] = field(default_factory=dict)  # per method: {temporal: {KEY: VALUE}}
+    # Per method: {temporal: {KEY: VALUE}}. TP trains with eps 0.1 here, not the library's 1.0: at this budget
+    # it cuts the one-step-ahead error on held-out demos by 40 % (docs/results.md); the study's eps ablation says more.
+    method_set: dict[str, dict[str, Any]] = field(default_factory=lambda: {"temporal": {"policy.method.eps": 0.1}})
 
     def validate(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
