@@ -107,3 +107,27 @@ def test_baselines_ignore_the_history_as_source():
 
         method.sample(field, torch.full((2000, 1, 1), 50.0), nfe=2, generator=torch.Generator().manual_seed(3))
         assert abs(float(starts[0].mean())) < 0.1 and abs(float(starts[0].std()) - 1) < 0.1
+
+
+def test_ddpm_clips_the_predicted_sample_so_an_imperfect_predictor_cannot_explode():
+    """With the cosine schedule sqrt(abar) at the first step is ~1e-3: a noise predictor off by 0.2 would make
+    x1 ~ 200 there. Clipping x1 (Diffusion Policy's clip_sample) keeps every step bounded."""
+    x0 = torch.zeros(4, 16, 9)
+
+    def off_by_a_little(x, t):  # an imperfect noise predictor: the true noise estimate is 0, this says 0.2
+        return torch.full_like(x, 0.2)
+
+    g = torch.Generator().manual_seed(0)
+    for sampler, nfe in (("ddpm", 100), ("ddim", 10)):
+        wild = make_method("ddpm", num_train_steps=100, clip_sample=None).sample(off_by_a_little, x0, nfe, sampler,
+                                                                                 generator=g).sample
+        clipped = make_method("ddpm", num_train_steps=100, clip_sample=5.0).sample(off_by_a_little, x0, nfe,
+                                                                                   sampler, generator=g).sample
+        assert float(wild.abs().max()) > 50.0, sampler
+        assert float(clipped.abs().max()) <= 5.0 + 1e-6, sampler
+
+
+def test_policy_config_clips_ddpm_by_default():
+    from tp_policy_node.policy.config import PolicyConfig
+
+    assert PolicyConfig().method.ddpm_clip_sample == 5.0

@@ -27,7 +27,11 @@ class MethodConfig:
     eps: float = 1.0  # Temporal Policy's training noise scale epsilon (the paper does not state it)
     source: Literal["history", "velocity_projected", "aligned"] = "history"  # the last two: beyond the paper
     ddpm_train_steps: int = 100
-    ddpm_clip_sample: float | None = None
+    # DDPM/DDIM clip the predicted clean sample, as Diffusion Policy's scheduler does (clip_sample=True). Its data
+    # lie in [-1, 1]; ours are standardized with every spread >= range_fraction x range (0.2), so every training
+    # value lies within +-5. Unclipped, the first step's x1 = (x - sqrt(1 - abar) eps) / sqrt(abar) divides the
+    # noise predictor's error by sqrt(abar_99) ~ 1e-3: samples of a 1500-step model reached +-600 (measured).
+    ddpm_clip_sample: float | None = 5.0
 
     def validate(self) -> None:
         if self.eps < 0:
