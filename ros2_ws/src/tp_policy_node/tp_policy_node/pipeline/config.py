@@ -87,13 +87,15 @@ class EvalRun:
 
 
 def _default_runs() -> tuple[EvalRun, ...]:
+    # Episode counts sized to the 20-minute budget on 2 cores: measured 2026-12-14 with 20 DDPM-100 episodes
+    # (535 s, the longest job: 100 network evaluations per chunk) and 10 per sweep point, the job took 1289 s.
     main = (
         EvalRun("temporal", 10, 30, videos=(0,), contact_sheet=True),
         EvalRun("cfm", 10, 20, videos=(0,)),
-        EvalRun("ddpm", 100, 20, sampler="ddpm", videos=(0,)),
+        EvalRun("ddpm", 100, 10, sampler="ddpm", videos=(0,)),
     )
-    sweep = tuple(EvalRun(m, n, 10) for m in ("temporal", "cfm") for n in (1, 2, 4))
-    sweep += tuple(EvalRun("ddpm", n, 10, sampler="ddim") for n in (2, 4, 10))
+    sweep = tuple(EvalRun(m, n, 8) for m in ("temporal", "cfm") for n in (1, 2, 4))
+    sweep += tuple(EvalRun("ddpm", n, 8, sampler="ddim") for n in (2, 4, 10))
     return main + sweep
 
 
