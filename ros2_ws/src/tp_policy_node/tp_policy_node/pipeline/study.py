@@ -110,11 +110,9 @@ class Study:
               **labels) -> None:
         ckpt = f"step_{checkpoint_step:07d}" if checkpoint_step is not None else None
         name = f"eval_{train_stage.removeprefix('train_')}_{run.name}" + (f"_{ckpt}" if ckpt else "")
-        if name in self.graph.stages:
-            self.evals.append({"experiment": experiment, "stage": name, **labels})
-            return
-        base = dataclasses.replace(self.config.eval, episodes=run.episodes)
-        self.graph.evaluation(name, train_stage, run, base, self.out / "eval" / name.removeprefix("eval_"), ckpt)
+        if name not in self.graph.stages:  # an evaluation two experiments share runs once, and counts for both
+            base = dataclasses.replace(self.config.eval, episodes=run.episodes)
+            self.graph.evaluation(name, train_stage, run, base, self.out / "eval" / name.removeprefix("eval_"), ckpt)
         self.evals.append({"experiment": experiment, "stage": name, "method": run.method, "nfe": run.nfe,
                            "sampler": run.sampler, "noise_scale": run.noise_scale, "checkpoint": ckpt, **labels})
 
