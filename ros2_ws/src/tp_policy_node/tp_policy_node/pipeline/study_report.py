@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,11 @@ def _rate(s: dict | None) -> str:
     if not s:
         return "-"
     return f"{100 * s['success_rate']:.0f}% ({s['successes']}/{s['episodes']})"
+
+
+def _label(method: str) -> str:
+    """Diffusion Policy is the paper's name for the DDPM baseline."""
+    return "DP (DDPM)" if method == "ddpm" else METHOD_LABELS[method]
 
 
 def table1(study) -> tuple[list[str], dict]:
@@ -52,7 +58,7 @@ def table1(study) -> tuple[list[str], dict]:
         mx = [max(v) for v in seeds.values()]
         av = [float(np.mean(v)) for v in seeds.values()]
         n_ck = max(len(v) for v in seeds.values())
-        label = "DP (DDPM)" if method == "ddpm" else METHOD_LABELS[method]
+        label = _label(method)
         nfe = 100 if method == "ddpm" else 10
         lines.append(f"| {style} | {label} | {nfe} | {100 * np.mean(mx):.1f} +- {100 * np.std(mx):.1f} | "
                      f"{100 * np.mean(av):.1f} +- {100 * np.std(av):.1f} | {len(seeds)} x {n_ck} |")
@@ -61,7 +67,7 @@ def table1(study) -> tuple[list[str], dict]:
           "|---|---|---|---|---|"]
     for (style, method), vals in sorted(transport.items()):
         v = np.asarray(vals)
-        label = "DP (DDPM)" if method == "ddpm" else METHOD_LABELS[method]
+        label = _label(method)
         t2.append(f"| {style} | {label} | {v[:, 0].mean():.2f} | {v[:, 1].mean():.3f} | {v[:, 2].mean():.1f} |")
     return lines + [""] + t2, data
 
@@ -100,6 +106,33 @@ def plot_sweep(rows: dict, path: Path, xlabel: str, log_x: bool = False) -> Path
     return path
 
 
+@dataclass(frozen=True)
+class Sweep:
+    """One sweep section: which evaluation label is the x axis, how the table and the plot name it."""
+
+    x_key: str
+    x_label: str
+    title: str
+    plot: str | None = None  # file stem of the plot (None: table only)
+    alt: str = ""
+    plot_x_label: str = ""
+    log_x: bool = False
+
+
+SWEEPS = {
+    "nfe": Sweep("nfe", "NFE", "Success vs NFE (ph, seed 0; DDPM: DDIM below 100 steps)", "success_vs_nfe",
+                 "success vs NFE", "NFE", log_x=True),
+    "noise": Sweep("noise_scale", "noise scale s (g = s gamma; 0 = ODE)",
+                   "Success vs inference noise scale (TP, 10 NFE)", "success_vs_noise", "success vs noise",
+                   "inference noise scale s"),
+    "demos": Sweep("demos", "training demos", "Success vs number of demos (TP, 10 NFE)", "success_vs_demos",
+                   "success vs demos", "training demos"),
+    "eps": Sweep("eps", "training epsilon", "Training epsilon ablation (TP, 10 NFE)"),
+    "beyond": Sweep("nfe", "NFE", "Beyond the paper: velocity-projected source, Heun", "beyond", "beyond", "NFE",
+                    log_x=True),
+}
+
+
 def results_markdown(study, command: str, plots_dir: Path, plots_rel: str) -> str:
     """The study's section of docs/results.md."""
     c = study.config
@@ -121,27 +154,12 @@ def results_markdown(study, command: str, plots_dir: Path, plots_rel: str) -> st
     if "table1" in exp:
         lines, _ = table1(study)
         out += ["### Success over the last checkpoints (paper Table 1) and transport (paper Table 2)", "", *lines, ""]
-    if "nfe" in exp:
-        lines, rows = sweep(study, "nfe", "nfe", "NFE")
-        plot_sweep(rows, plots_dir / "success_vs_nfe.png", "NFE", log_x=True)
-        out += ["### Success vs NFE (ph, seed 0; DDPM: DDIM below 100 steps)", "", *lines, "",
-                f"![success vs NFE]({plots_rel}/success_vs_nfe.png)", ""]
-    if "noise" in exp:
-        lines, rows = sweep(study, "noise", "noise_scale", "noise scale s (g = s gamma; 0 = ODE)")
-        plot_sweep(rows, plots_dir / "success_vs_noise.png", "inference noise scale s")
-        out += ["### Success vs inference noise scale (TP, 10 NFE)", "", *lines, "",
-                f"![success vs noise]({plots_rel}/success_vs_noise.png)", ""]
-    if "demos" in exp:
-        lines, rows = sweep(study, "demos", "demos", "training demos")
-        plot_sweep(rows, plots_dir / "success_vs_demos.png", "training demos")
-        out += ["### Success vs number of demos (TP, 10 NFE)", "", *lines, "",
-                f"![success vs demos]({plots_rel}/success_vs_demos.png)", ""]
-    if "eps" in exp:
-        lines, _ = sweep(study, "eps", "eps", "training epsilon")
-        out += ["### Training epsilon ablation (TP, 10 NFE)", "", *lines, ""]
-    if "beyond" in exp:
-        lines, rows = sweep(study, "beyond", "nfe", "NFE")
-        plot_sweep(rows, plots_dir / "beyond.png", "NFE", log_x=True)
-        out += ["### Beyond the paper: velocity-projected source, Heun", "", *lines, "",
-                f"![beyond]({plots_rel}/beyond.png)", ""]
+    for key, sw in SWEEPS.items():
+        if key not in exp:
+            continue
+        lines, rows = sweep(study, key, sw.x_key, sw.x_label)
+        out += [f"### {sw.title}", "", *lines, ""]
+        if sw.plot is not None:
+            plot_sweep(rows, plots_dir / f"{sw.plot}.png", sw.plot_x_label, log_x=sw.log_x)
+            out += [f"![{sw.alt}]({plots_rel}/{sw.plot}.png)", ""]
     return "\n".join(out)
