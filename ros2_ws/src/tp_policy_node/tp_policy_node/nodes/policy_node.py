@@ -85,8 +85,8 @@ class PolicyNode(LifecycleNode):
         self.get_logger().info(f"parameters now: nfe={new.nfe} sampler={new.sampler or 'default'} "
                                f"noise_scale={new.noise_scale} execute_steps={new.execute_steps or 'checkpoint'}")
 
-    def _settings(self, p=None, policy=None, spec=None) -> TickSettings:
-        p, policy, spec = p or self.params, policy or self.policy, spec or self.spec
+    @staticmethod
+    def _settings(p, policy, spec) -> TickSettings:
         return TickSettings(
             nfe=p.nfe,
             sampler=p.sampler or None,
@@ -143,7 +143,7 @@ class PolicyNode(LifecycleNode):
         self.params = params
         self.throttle = WarningThrottle(params.warn_period_s)
         if params.warmup:
-            s = self._settings()
+            s = self._settings(params, self.policy, spec)
             out = self.policy.act(warmup_observation(spec), nfe=s.nfe, sampler=s.sampler, noise_scale=s.noise_scale)
             self.get_logger().info(f"warm-up inference: {out.latency_s * 1000:.1f} ms on {device}")
         inputs = ", ".join(f"{k.removeprefix('topics.')}={v}" for k, v in topics.items())

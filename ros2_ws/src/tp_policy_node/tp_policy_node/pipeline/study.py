@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tp_policy_node.evaluation.config import EvalConfig
+from tp_policy_node.generative import make_method
 from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
 from tp_policy_node.pipeline.graph import StageGraph
 from tp_wam_bridge.config_io import ConfigError
@@ -82,9 +83,6 @@ class StudyConfig:
         return [self.training.steps - i * every for i in range(self.last_checkpoints)][::-1]
 
 
-DEFAULT_NFE = {"temporal": 10, "cfm": 10, "ddpm": 100}
-
-
 def _sampler_for(method: str, nfe: int) -> str | None:
     if method == "ddpm":
         return "ddpm" if nfe >= 100 else "ddim"
@@ -131,7 +129,8 @@ class Study:
                 for method in ("ddpm", "cfm", "temporal"):
                     for seed in c.seeds:
                         tr = self._train(f"{style}_{method}_s{seed}", style, method, seed)
-                        run = EvalRun(method, DEFAULT_NFE[method], c.episodes, sampler=_sampler_for(method, 100))
+                        nfe = make_method(method).default_nfe  # the paper's: 10 for TP and CFM, 100 for DP
+                        run = EvalRun(method, nfe, c.episodes, sampler=_sampler_for(method, nfe))
                         for step in c.checkpoint_steps():
                             self._eval("table1", tr, run, step, style=style, seed=seed, step=step)
         s0 = c.seeds[0]
