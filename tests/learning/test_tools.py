@@ -53,7 +53,7 @@ def test_model_free_references_are_exact_for_uniform_motion():
     """Row i of a chunk is s_t + (i - o + 1) steps: extrapolating a uniform motion at its last velocity is the
     truth itself, holding the newest state falls behind by one step per row."""
     from tp_policy_node.data.windows import source_indices, target_indices
-    from tp_policy_node.metrics.offline import _ee_error_per_row, _references
+    from tp_policy_node.metrics.offline import _ee_positions, _references
     from tp_wam_bridge.cell_spec import WindowSpec
     from tp_wam_bridge.model.wam import follower_model
 
@@ -65,6 +65,7 @@ def test_model_free_references_are_exact_for_uniform_motion():
     np.testing.assert_allclose(refs["constant_velocity"], truth, atol=1e-12)
     np.testing.assert_allclose(refs["hold"][: w.overlap], truth[: w.overlap])
     fk = follower_model().fk
-    hold = _ee_error_per_row(refs["hold"], truth, fk, range(7))
+    truth_p = _ee_positions(truth, fk, range(7))
+    hold = np.linalg.norm(_ee_positions(refs["hold"], fk, range(7)) - truth_p, axis=1)
     assert hold[1] == 0.0 and np.all(np.diff(hold[1:]) > 0)
-    assert _ee_error_per_row(refs["constant_velocity"], truth, fk, range(7)).max() < 1e-9
+    assert np.linalg.norm(_ee_positions(refs["constant_velocity"], fk, range(7)) - truth_p, axis=1).max() < 1e-9

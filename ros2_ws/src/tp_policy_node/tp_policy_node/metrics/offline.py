@@ -65,8 +65,9 @@ def evaluate_offline(
                 c, s = pose_transport_cost(q, fk)
                 pose_cost.append(c)
                 pose_straight.append(s)
+                truth_p = _ee_positions(truth, fk, joint_columns)
                 for key, chunk in _references(out.positions, obs.state_history, layout.windows.overlap).items():
-                    ee_rows[key].append(_ee_error_per_row(chunk, truth, fk, joint_columns))
+                    ee_rows[key].append(np.linalg.norm(_ee_positions(chunk, fk, joint_columns) - truth_p, axis=1))
             count += 1
     if count == 0:
         raise ValueError("offline evaluation: no ticks to evaluate (demos too short for the windows?)")
@@ -103,6 +104,7 @@ def _references(positions: np.ndarray, history: np.ndarray, overlap: int) -> dic
     return {"policy": positions, "hold": hold, "constant_velocity": extrapolated}
 
 
-def _ee_error_per_row(chunk: np.ndarray, truth: np.ndarray, fk: ForwardKinematics, columns) -> np.ndarray:
+def _ee_positions(chunk: np.ndarray, fk: ForwardKinematics, columns) -> np.ndarray:
+    """(H, 3) end-effector positions of a chunk's rows."""
     cols = list(columns)
-    return np.array([np.linalg.norm(fk(a[cols])[0] - fk(b[cols])[0]) for a, b in zip(chunk, truth)])
+    return np.array([fk(row[cols])[0] for row in chunk])
