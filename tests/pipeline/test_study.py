@@ -22,3 +22,33 @@ def test_results_of_an_unrun_study_list_every_experiment_including_shared_evalua
     assert not list(tmp_path.joinpath("out").glob("stages/*"))  # building the study ran nothing
     assert sorted(p.name for p in (tmp_path / "plots").glob("*.png")) == [
         "beyond.png", "success_vs_demos.png", "success_vs_nfe.png", "success_vs_noise.png"]
+
+
+def _summary(successes: int, episodes: int, grasped: float) -> dict:
+    stat = {"count": 1, "mean": 1.0, "median": 1.0, "p95": 1.0, "max": 1.0}
+    return {"episodes": episodes, "successes": successes, "success_rate": successes / episodes,
+            "phase_reached_rate": {"grasped": grasped, "carried": 0.0, "aligned": 0.0, "hung": 0.0},
+            "transport_ee": stat, "straightness_ee": stat, "latency_cpu_ms": stat}
+
+
+def test_finished_evaluations_show_success_with_the_grasped_rate(tmp_path):
+    """With every policy at 0 % success (the CPU budget), the grasped rate is what tells the rows apart."""
+    import json
+
+    study = Study(StudyConfig(styles=("ph",), seeds=(0,), last_checkpoints=1, experiments=("table1", "nfe")),
+                  tmp_path / "out", echo=lambda _m: None)
+    written = {}
+    for e, (succ, grasp) in zip([e for e in study.evals if e["experiment"] in ("table1", "nfe")],
+                                [(0, 0.25), (1, 0.5), (0, 0.75)] * 20):
+        artifact = study.graph.stages[e["stage"]].artifact
+        artifact.parent.mkdir(parents=True, exist_ok=True)
+        if artifact not in written:
+            artifact.write_text(json.dumps({"summary": _summary(succ, 4, grasp)}))
+            written[artifact] = (succ, grasp)
+    text = results_markdown(study, "python tools/study.py --out X", tmp_path / "plots", "results/x")
+    row = next(line for line in text.splitlines() if line.startswith("| TP |") and "grasped" in line)
+    stage = next(e["stage"] for e in study.evals if e["experiment"] == "nfe" and e["method"] == "temporal")
+    succ, grasp = written[study.graph.stages[stage].artifact]
+    assert f"{100 * succ / 4:.0f}% ({succ}/4), grasped {100 * grasp:.0f}%" in row
+    t1 = [line for line in text.splitlines() if line.startswith("| ph | TP |")][0]
+    assert t1.rstrip().endswith("| 1 x 1 |") and "%" in t1.split("|")[6]

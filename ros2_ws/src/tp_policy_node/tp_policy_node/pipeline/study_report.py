@@ -25,10 +25,15 @@ def _summary(study, stage: str) -> dict | None:
         return None
 
 
+def _grasped(s: dict) -> float:
+    """Share of episodes that reached 'grasped' (a phase short of success, so small differences stay visible)."""
+    return float(s.get("phase_reached_rate", {}).get("grasped", 0.0))
+
+
 def _rate(s: dict | None) -> str:
     if not s:
         return "-"
-    return f"{100 * s['success_rate']:.0f}% ({s['successes']}/{s['episodes']})"
+    return f"{100 * s['success_rate']:.0f}% ({s['successes']}/{s['episodes']}), grasped {100 * _grasped(s):.0f}%"
 
 
 def _label(method: str) -> str:
@@ -40,6 +45,7 @@ def table1(study) -> tuple[list[str], dict]:
     """Max / Average success over the last checkpoints per (style, method), mean +- std over seeds."""
     per = defaultdict(lambda: defaultdict(list))  # (style, method) -> seed -> [rates over checkpoints]
     transport = defaultdict(list)
+    grasped = defaultdict(list)  # (style, method) -> grasped rate of every evaluation
     for e in study.evals:
         if e["experiment"] != "table1":
             continue
@@ -47,11 +53,12 @@ def table1(study) -> tuple[list[str], dict]:
         if s is None:
             continue
         per[(e["style"], e["method"])][e["seed"]].append(s["success_rate"])
+        grasped[(e["style"], e["method"])].append(_grasped(s))
         if s["transport_ee"]["mean"] is not None:
             transport[(e["style"], e["method"])].append((s["transport_ee"]["mean"], s["straightness_ee"]["mean"],
                                                         s["latency_cpu_ms"]["median"]))
-    lines = ["| demos | method | NFE | Max success | Average success | seeds x checkpoints |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| demos | method | NFE | Max success | Average success | grasped (mean) | seeds x checkpoints |",
+             "|---|---|---|---|---|---|---|"]
     data = {}
     for (style, method), seeds in sorted(per.items(), key=lambda kv: (kv[0][0], ["ddpm", "cfm", "temporal"].index(
             kv[0][1]))):
@@ -61,7 +68,8 @@ def table1(study) -> tuple[list[str], dict]:
         label = _label(method)
         nfe = 100 if method == "ddpm" else 10
         lines.append(f"| {style} | {label} | {nfe} | {100 * np.mean(mx):.1f} +- {100 * np.std(mx):.1f} | "
-                     f"{100 * np.mean(av):.1f} +- {100 * np.std(av):.1f} | {len(seeds)} x {n_ck} |")
+                     f"{100 * np.mean(av):.1f} +- {100 * np.std(av):.1f} | "
+                     f"{100 * np.mean(grasped[(style, method)]):.0f}% | {len(seeds)} x {n_ck} |")
         data[(style, method)] = (mx, av)
     t2 = ["| demos | method | transport cost (EE) | straightness (EE) | latency CPU median [ms] |",
           "|---|---|---|---|---|"]
