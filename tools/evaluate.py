@@ -4,6 +4,7 @@
     python tools/evaluate.py --ckpt runs/demo/train/tp --episodes 50 --seed 100000
     python tools/evaluate.py --ckpt ... --episodes 20 --nfe 4 --sampler sde --noise-scale 0.5 --workers 2
     python tools/evaluate.py --ckpt ... --episodes 10 --videos 0 1 --out runs/eval/tp     # mp4 of episodes 0, 1
+    python tools/evaluate.py --replay-demos runs/demo/data/demos.hdf5 --episodes 20       # the imitation ceiling
 
 Each episode is a held-out scene (seed, seed + 1, ...; seeds the checkpoint was trained on are refused). The
 bridge core runs in POLICY mode (chunk executor, receding horizon of K executed rows); the policy sees exactly
@@ -11,6 +12,9 @@ what the policy node would (the live resampler fed by the sim's streams at their
 each chunk reaches the bridge only after its inference time has passed in simulated time (--latency). Printed
 and written (--out DIR/eval.json, or --json FILE): success rate with a 95 % interval, phase reached, episode
 time, per-step latency, transport cost and straightness of every chunk's integration, and each episode.
+--replay-demos runs the demos themselves instead of a policy: each demo's own future rows as the chunks, on its
+own (training) scene, through the same scheduler, bridge executor and cell; its success rate is the ceiling of
+any policy that imitates those demos (tp_policy_node/evaluation/demo_replay.py).
 Exit status: 0 evaluated, 2 bad arguments or a checkpoint that does not fit the cell, 3 seeds not held out.
 """
 
@@ -22,7 +26,9 @@ import sys
 from pathlib import Path
 
 from tp_policy_node.checkpoint import CheckpointError
+from tp_policy_node.data.dataset_file import DatasetError
 from tp_policy_node.evaluation.config import HELD_OUT_SEED_BASE, EvalConfig
+from tp_policy_node.evaluation.demo_replay import ReplayError, replay_demos
 from tp_policy_node.evaluation.runner import evaluate
 from tp_policy_node.evaluation.seeds import HeldOutError
 from tp_wam_bridge.cell_spec import load_cell_spec
@@ -33,7 +39,10 @@ from tp_wam_bridge.sim.config import SimCellConfig, load_sim_config
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ckpt", required=True, help="checkpoint directory or training run directory (its latest)")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--ckpt", help="checkpoint directory or training run directory (its latest)")
+    what.add_argument("--replay-demos", metavar="DATASET",
+                      help="replay the demos of this dataset file as chunks (the ceiling) instead of a policy")
     p.add_argument("--episodes", type=int, help="number of episodes (default 20)")
     p.add_argument("--seed", type=int, help=f"scene seed of the first episode (default {HELD_OUT_SEED_BASE})")
     p.add_argument("--nfe", type=int, help="network evaluations per chunk (default: the method's)")
@@ -99,8 +108,11 @@ def main(argv=None) -> int:
                   flush=True)
 
     try:
-        report = evaluate(args.ckpt, config, spec, sim_config, bridge_config, out, progress)
-    except CheckpointError as exc:
+        if args.replay_demos:
+            report = replay_demos(args.replay_demos, config, spec, sim_config, bridge_config, out, progress)
+        else:
+            report = evaluate(args.ckpt, config, spec, sim_config, bridge_config, out, progress)
+    except (CheckpointError, ReplayError, DatasetError) as exc:
         print(f"evaluate.py: {exc}", file=sys.stderr)
         return 2
     except HeldOutError as exc:

@@ -7,13 +7,16 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
 
 from tp_policy_node.checkpoint import CheckpointError
 from tp_policy_node.evaluation.config import EvalConfig
+from tp_policy_node.evaluation.demo_replay import ReplayError, replay_demos
 from tp_policy_node.evaluation.episode import run_episode
 from tp_policy_node.evaluation.runner import evaluate, load_policy
 from tp_policy_node.evaluation.seeds import HeldOutError, checkpoint_demo_seeds, dataset_seeds
@@ -101,10 +104,15 @@ def test_demo_seeds_are_traced_and_refused(quick_run, tp_ckpt, policy):
     assert checkpoint_demo_seeds(policy.meta).seeds == {0, 1, 2}
     with pytest.raises(HeldOutError, match=r"evaluation seeds \[1, 2\] are scenes the checkpoint"):
         evaluate(tp_ckpt, EvalConfig(episodes=3, seed=1), policy=policy)
-    # The quick job's evaluations used held-out scenes only.
+    # The quick job's policy evaluations used held-out scenes only; the demo replay (the ceiling) replays each
+    # demo on its own scene, and says so.
     for ev in (out / "eval").glob("*/eval.json"):
-        seeds = {e["seed"] for e in json.loads(ev.read_text())["episodes"]}
-        assert seeds and not seeds & {0, 1, 2} and min(seeds) >= 100_000
+        report = json.loads(ev.read_text())
+        seeds = {e["seed"] for e in report["episodes"]}
+        if ev.parent.name == "demo_replay":
+            assert seeds <= {0, 1, 2} and "training scenes" in report["seeds"]["notes"][0]
+        else:
+            assert seeds and not seeds & {0, 1, 2} and min(seeds) >= 100_000
 
 
 def test_checkpoint_for_another_cell_spec_is_refused_naming_the_mismatch(tp_ckpt, tmp_path, tool):
@@ -121,50 +129,34 @@ def test_checkpoint_for_another_cell_spec_is_refused_naming_the_mismatch(tp_ckpt
     assert "does not match cell spec 'wam_mug_hang_sim'" in proc.stderr and "64x96 != 96x96" in proc.stderr
 
 
-class DemoReplay:
-    """A 'policy' whose chunk at each tick is what the demo did next (x1 = s[t-1 .. t+14] from the dataset):
-    the perfect imitator. Its success checks the whole path the learned policies take, from the bag through the
-    converter's 10 Hz grid, the chunk rows' timing and the hand columns, to the bridge's executor and the sim."""
-
-    def __init__(self, demo, layout):
-        from tp_policy_node.data.windows import target_indices
-
-        self.layout, self.states, self.t0 = layout, demo.state(layout.state_keys), float(demo.timestamps_s[0])
-        self.target_indices = target_indices
-        self.execute_steps = layout.windows.execute
-        self.state_norm = None
-
-    def reset(self):
-        pass
-
-    def act(self, obs, **_):
-        from types import SimpleNamespace
-
-        t = int(round((obs.stamp_s - self.t0) * self.layout.rate_hz))
-        rows = self.target_indices(t, len(self.states), self.layout.windows)
-        return SimpleNamespace(positions=self.states[rows], trajectory=None)
-
-    def to_chunk(self, obs, out, sequence):
-        from tp_wam_bridge.msgs.convert import ChunkData
-
-        w = self.layout.windows
-        return ChunkData(obs.stamp_s, tuple(self.layout.state_names), out.positions, self.layout.period_s,
-                         w.overlap, w.execute, sequence, 0.0)
-
-
 def test_a_demo_replayed_as_chunks_through_the_bridge_succeeds(quick_run, sim_spec):
-    from tp_policy_node.data.dataset_file import DatasetFile
-    from tp_policy_node.data.layout import DataLayout
+    """The perfect imitator (evaluation/demo_replay.py) checks the whole path the learned policies take, from
+    the bag through the converter's 10 Hz grid, the chunk rows' timing and the hand columns, to the bridge's
+    executor and the sim."""
     from tp_wam_bridge.sim.config import load_sim_config
 
     out = quick_run[0]
-    data = DatasetFile(out / "data" / "demos.hdf5")
-    layout = DataLayout.from_spec(data.spec)
-    demo = data.load_demo(data.demo_names[0])
-    seed = int(demo.provenance["source_bag"].rsplit("demo_", 1)[-1])
-    config = EvalConfig(max_episode_s=len(demo) / layout.rate_hz + 3.0, latency="fixed", fixed_latency_s=0.05,
-                        transport_every=0, allow_demo_seeds=True)
-    result = run_episode(DemoReplay(demo, layout), sim_spec, 0, seed, config,
-                         load_sim_config(out / "sim_config.yaml"), load_bridge_config())
-    assert result.success, (result.phase, result.end_reason, result.events)
-    assert result.chunks_rejected == 0 and list(result.reached_s) == ["grasped", "carried", "aligned", "hung"]
+    config = EvalConfig(episodes=1, latency="fixed", fixed_latency_s=0.05)
+    report = replay_demos(out / "data" / "demos.hdf5", config, sim_spec, load_sim_config(out / "sim_config.yaml"),
+                          load_bridge_config())
+    (episode,) = report["episodes"]
+    assert episode["seed"] == 0 and report["checkpoint"]["method"] == "demo_replay"
+    assert episode["success"], (episode["phase"], episode["end_reason"], episode["events"])
+    assert episode["chunks_rejected"] == 0 and list(episode["reached_s"]) == ["grasped", "carried", "aligned", "hung"]
+    assert "training scenes" in report["seeds"]["notes"][0]
+
+
+def test_replay_refuses_a_dataset_without_traceable_scenes(quick_run, tmp_path, tool):
+    """Demos whose bags (and so their scene seeds) are gone cannot be replayed: refused, naming why."""
+    src = quick_run[0] / "data" / "demos.hdf5"
+    moved = tmp_path / "moved.hdf5"
+    shutil.copyfile(src, moved)
+    with h5py.File(moved, "r+") as f:
+        for name in f["data"]:
+            prov = json.loads(f["data"][name].attrs["provenance"])
+            prov["source_bag"] = str(tmp_path / "gone" / Path(prov["source_bag"]).name)
+            f["data"][name].attrs["provenance"] = json.dumps(prov)
+    with pytest.raises(ReplayError, match=r"no demo can be replayed .*no seed record beside its bag"):
+        replay_demos(moved, EvalConfig(episodes=1))
+    proc = tool("evaluate.py", "--replay-demos", str(moved), "--episodes", "1")
+    assert proc.returncode == 2 and "no demo can be replayed" in proc.stderr

@@ -29,6 +29,11 @@ def test_quick_job_writes_report_with_every_section(quick_run):
     for run in quick_config().runs:
         assert (out / "eval" / run.name / "eval.json").is_file()
     assert report.count("| TP |") >= 2 * 3  # success, transport, latency tables
+    # The ceiling: the demos replayed through the bridge, beside the policies' rows.
+    replay = json.loads((out / "eval" / "demo_replay" / "eval.json").read_text())
+    s = replay["summary"]
+    assert replay["checkpoint"]["method"] == "demo_replay" and s["episodes"] == quick_config().replay_episodes
+    assert "**Ceiling**: the demos themselves" in report and f"{s['successes']}/{s['episodes']} succeeded" in report
     print(f"quick main job: {wall:.0f} s wall")
 
 
@@ -58,7 +63,7 @@ def test_quick_job_artifacts_are_real(quick_run):
     assert ok and frame.shape[1] == 2 * 320  # both cameras side by side
     # Every stage has its completion marker with timings.
     for name in ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods),
-                 *(f"eval_{r.name}" for r in cfg.runs)]:
+                 *(f"eval_{r.name}" for r in cfg.runs), "eval_demo_replay"]:
         marker = json.loads((out / "stages" / f"{name}.json").read_text())
         assert marker["info"]["wall_s"] > 0 and marker["info"]["cpu_s"] > 0, name
 

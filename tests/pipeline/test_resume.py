@@ -85,12 +85,12 @@ def test_half_written_demos_are_never_used(quick_run, tmp_path):
     cfg = quick_config()
     # Everything downstream of the demos runs again, and the trainings start afresh (no resume on new data).
     assert names(jobs) == ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods),
-                           *(f"eval_{r.name}" for r in cfg.runs)]
+                           *(f"eval_{r.name}" for r in cfg.runs), "eval_demo_replay"]
     assert not any("--resume" in j.argv for j in jobs)  # the trainings start afresh on the new data
     assert job.store.marker("dataset") is not None  # planning touched nothing
     jobs[0].prepare()  # what the demos job does when it starts:
     assert not (out / "demos.partial" / "demo_0000").exists()  # the half-written demos are gone
-    for stage in ("dataset", "train_temporal", "eval_temporal_nfe10"):
+    for stage in ("dataset", "train_temporal", "eval_temporal_nfe10", "eval_demo_replay"):
         assert job.store.marker(stage) is None  # and no stage computed from the old demos passes for finished
     jobs[2].prepare()
     assert not (out / "train" / "temporal" / "checkpoints").exists()
@@ -120,7 +120,8 @@ def test_changed_training_settings_redo_training_and_evaluation_only(quick_run, 
     jobs = job.plan()
     assert names(jobs) == [*(f"train_{m}" for m in cfg.training.methods), *(f"eval_{r.name}" for r in cfg.runs)]
     assert not any("--resume" in j.argv for j in jobs)  # another configuration's checkpoints are not continued
-    assert job.skipped == ["demos", "dataset"]
+    # The demo replay reads the dataset only: new training settings leave it finished.
+    assert job.skipped == ["demos", "dataset", "eval_demo_replay"]
     assert any("settings changed" in m for m in messages)
 
 

@@ -112,11 +112,16 @@ class MainJobConfig:
     runs: tuple[EvalRun, ...] = field(default_factory=_default_runs)
     cores: int = 2  # jobs run side by side on this many cores (one core each)
     headline: tuple[str, int] = ("temporal", 10)  # the run the report's target refers to
+    # The demos themselves replayed as chunks through the bridge on their own scenes (0: skip): the success a
+    # perfect imitator would have, which the report sets beside the policies' (evaluation/demo_replay.py).
+    replay_episodes: int = 10
     target_success: float = 0.8
 
     def validate(self) -> None:
         if self.cores < 1:
             raise ConfigError("cores", f"must be >= 1, got {self.cores}")
+        if self.replay_episodes < 0:
+            raise ConfigError("replay_episodes", f"must be >= 0, got {self.replay_episodes}")
         missing = sorted({r.method for r in self.runs} - set(self.training.methods))
         if missing:
             raise ConfigError("runs", f"evaluations of methods {missing} that training.methods does not train")
@@ -132,6 +137,7 @@ def quick_config() -> MainJobConfig:
     return MainJobConfig(
         name="quick",
         demos=DemosConfig(episodes=3),
+        replay_episodes=1,
         training=TrainingConfig(steps=30, batch_size=16, set={"val_every": 30, "ckpt_every": 30, "log_every": 5}),
         eval=dataclasses.replace(EvalConfig(latency="cpu"), max_episode_s=4.0,
                                  contact_sheet_times_s=(0.0, 1.0, 2.0, 3.0)),

@@ -189,22 +189,41 @@ class StageGraph:
             cfg.update({"episodes": run.episodes, "nfe": run.nfe, "sampler": run.sampler,
                         "noise_scale": run.noise_scale, "videos": list(run.videos), "workers": 1, "threads": 1,
                         "contact_sheet_episode": 0 if run.contact_sheet else None})
-            cfg_path = out.parent / f"{out.name}.eval_config.yaml"
-
-            def prepare() -> None:
-                shutil.rmtree(out, ignore_errors=True)  # an unmarked evaluation is redone from scratch
-                out.mkdir(parents=True, exist_ok=True)
-                save_yaml(cfg, cfg_path)
-                self._write_sim_config()
-
             ckpt = run_dir / "checkpoints" / checkpoint if checkpoint else run_dir
-            argv = tool("evaluate.py") + ["--ckpt", str(ckpt), "--config", str(cfg_path), "--out", str(out),
-                                          "--spec", self.spec, "--quiet", *self._sim_args()]
-            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage),
-                       prepare=prepare)
+            return self._evaluate_job(stage, cfg, out, ["--ckpt", str(ckpt)])
 
         return self._add(Stage(name, "eval", fp, (train_stage,), out / "eval.json", build,
                                params={"run": run, "checkpoint": checkpoint, "train": train_stage}))
+
+    def replay(self, name: str, dataset_stage: str, base: EvalConfig, episodes: int, out: Path) -> Stage:
+        """The dataset's demos replayed as chunks through the bridge on their own scenes (evaluate.py
+        --replay-demos): the success a perfect imitator of the demos would have, the learned policies' ceiling."""
+        fp = fingerprint("replay", self.fp(dataset_stage), to_dict(base), episodes, self.spec, self._sim_record())
+        dataset = self.stages[dataset_stage].artifact
+
+        def build(stage: Stage) -> Job:
+            cfg = to_dict(base)
+            cfg.update({"episodes": episodes, "videos": [], "workers": 1, "threads": 1,
+                        "contact_sheet_episode": None})
+            return self._evaluate_job(stage, cfg, out, ["--replay-demos", str(dataset)])
+
+        return self._add(Stage(name, "eval", fp, (dataset_stage,), out / "eval.json", build,
+                               params={"replay": True}))
+
+    def _evaluate_job(self, stage: Stage, cfg: dict, out: Path, what: list[str]) -> Job:
+        """A tools/evaluate.py job writing out/eval.json, its EvalConfig saved beside the folder."""
+        cfg_path = out.parent / f"{out.name}.eval_config.yaml"
+
+        def prepare() -> None:
+            shutil.rmtree(out, ignore_errors=True)  # an unmarked evaluation is redone from scratch
+            out.mkdir(parents=True, exist_ok=True)
+            save_yaml(cfg, cfg_path)
+            self._write_sim_config()
+
+        argv = tool("evaluate.py") + [*what, "--config", str(cfg_path), "--out", str(out), "--spec", self.spec,
+                                      "--quiet", *self._sim_args()]
+        return Job(stage.name, argv, self.log(stage.name), deps=self._deps(stage), on_success=self._marker(stage),
+                   prepare=prepare)
 
     # ------------------------------------------------------------------------------------------ planning
     def _deps(self, stage: Stage) -> tuple[str, ...]:

@@ -39,6 +39,8 @@ class MainJob:
             g.training(f"train_{method}", "dataset", method, config.training, self.train_dir(method))
         for run in config.runs:
             g.evaluation(f"eval_{run.name}", f"train_{run.method}", run, config.eval, self.eval_dir(run.name))
+        if config.replay_episodes:
+            g.replay("eval_demo_replay", "dataset", config.eval, config.replay_episodes, self.replay_dir)
 
     # ------------------------------------------------------------------------------------------ paths
     @property
@@ -62,6 +64,10 @@ class MainJob:
 
     def eval_dir(self, run_name: str) -> Path:
         return self.out / "eval" / run_name
+
+    @property
+    def replay_dir(self) -> Path:
+        return self.out / "eval" / "demo_replay"
 
     def fp_eval(self, run: EvalRun) -> str:
         return self.graph.fp(f"eval_{run.name}")

@@ -223,6 +223,19 @@ def write_report(job, command: str | None = None) -> Path:
             f"{_pct(p.get('carried'))} | {_pct(p.get('aligned'))} | {_pct(p.get('hung'))} | {_fmt(r['tts'], 1)} | "
             f"{r['rejected']}/{r['chunks']} |")
     add("")
+    replay = _read_json(job.replay_dir / "eval.json") if cfg.replay_episodes else None
+    if replay is not None:
+        s = replay["summary"]
+        lo, hi = s["success_ci95"]
+        p = s["phase_reached_rate"]
+        add(f"**Ceiling**: the demos themselves, replayed as chunks through the same scheduler, bridge executor "
+            f"(POLICY gains and clamps) and cell on their own scenes (`eval/demo_replay`, `tools/evaluate.py "
+            f"--replay-demos`): {s['successes']}/{s['episodes']} succeeded ({_pct(s['success_rate'])}, 95% interval "
+            f"{_pct(lo)}-{_pct(hi)}); grasped {_pct(p.get('grasped'))}, hung {_pct(p.get('hung'))}. A policy that "
+            "imitated the demos perfectly would score this; what it loses is lost in execution, not in learning."
+            + (f" It is below the target of {_pct(cfg.target_success)}." if s["success_rate"] < cfg.target_success
+               else ""))
+        add("")
     if rows:
         plot_success_vs_nfe(rows, rdir / "success_vs_nfe.png")
         add("![success vs NFE](success_vs_nfe.png)")

@@ -1,0 +1,133 @@
+"""The ceiling of imitation on the cell: the demos themselves, replayed as chunks through the policy's own path.
+
+`DemoReplay` is a stand-in policy whose chunk at each tick is what the demo did next (the target rows
+x1 = s[t-1 .. t+14] of the dataset, t counted from the episode start), on the demo's own scene. It goes through
+everything a learned policy goes through after inference: the converter's 10 Hz grid, the chunk rows' timing and
+hand columns, the scheduler and latency model, the bridge's executor (POLICY gains, jerk-limited streaming,
+clamps) and the simulated cell. A perfect imitator of the demos scores this, so its success rate is the upper
+bound to read a learned policy's success against: what it loses is lost in execution, not in learning.
+
+    report = replay_demos("runs/demo/data/demos.hdf5", EvalConfig(episodes=20, latency="fixed"))
+    python tools/evaluate.py --replay-demos runs/demo/data/demos.hdf5 --episodes 20
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import SimpleNamespace
+
+from tp_policy_node.data.dataset_file import DatasetFile
+from tp_policy_node.data.layout import DataLayout
+from tp_policy_node.data.windows import target_indices
+from tp_policy_node.evaluation.config import EvalConfig
+from tp_policy_node.evaluation.episode import EpisodeResult, run_episode
+from tp_policy_node.evaluation.machine import machine_info
+from tp_policy_node.evaluation.runner import summarize
+from tp_policy_node.evaluation.seeds import dataset_seeds
+from tp_wam_bridge.cell_spec import CellSpec, load_cell_spec
+from tp_wam_bridge.config_io import save_json, to_dict
+from tp_wam_bridge.control.config import BridgeConfig, load_bridge_config
+from tp_wam_bridge.msgs.convert import ChunkData
+from tp_wam_bridge.sim.config import SimCellConfig
+
+EXTRA_TIME_S = 3.0  # an episode may run this much longer than its demo
+
+
+class ReplayError(ValueError):
+    """A dataset whose demos cannot be replayed (no whole demo with a traceable scene seed)."""
+
+
+class DemoReplay:
+    """The demo's own future rows as each tick's chunk (the interface `run_episode` drives)."""
+
+    method = "demo_replay"
+
+    def __init__(self, demo, layout: DataLayout):
+        self.layout = layout
+        self.states = demo.state(layout.state_keys)
+        self.t0_s = float(demo.timestamps_s[0])
+        self.execute_steps = layout.windows.execute
+        self.state_norm = None  # no integration trajectory: no transport metrics
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs, **_):
+        t = int(round((obs.stamp_s - self.t0_s) * self.layout.rate_hz))
+        rows = target_indices(t, len(self.states), self.layout.windows)
+        return SimpleNamespace(positions=self.states[rows], trajectory=None)
+
+    def to_chunk(self, obs, out, sequence: int) -> ChunkData:
+        w = self.layout.windows
+        return ChunkData(obs.stamp_s, tuple(self.layout.state_names), out.positions, self.layout.period_s,
+                         w.overlap, w.execute, sequence, 0.0)
+
+
+def replayable_demos(path: str | Path) -> tuple[list[tuple[str, int]], list[str]]:
+    """(demo name, scene seed) of every demo that is a whole episode from its bag's start, and why others are not."""
+    ok, skipped = [], []
+    with DatasetFile(path) as ds:
+        for name in ds.demo_names:
+            prov = ds.load_demo(name).provenance
+            seeds = dataset_seeds(path, [name])
+            if prov.get("piece", 0) != 0 or prov.get("starts", "bag start") != "bag start":
+                skipped.append(f"{name}: a piece of its bag (piece {prov.get('piece')}, starts {prov.get('starts')})")
+            elif not seeds.seeds:
+                skipped.append(f"{name}: {seeds.unknown[0] if seeds.unknown else 'no scene seed'}")
+            else:
+                ok.append((name, next(iter(seeds.seeds))))
+    return ok, skipped
+
+
+def replay_demos(
+    dataset: str | os.PathLike,
+    config: EvalConfig,
+    spec: CellSpec | str = "cell_sim",
+    sim_config: SimCellConfig | None = None,
+    bridge_config: BridgeConfig | None = None,
+    out_dir: str | os.PathLike | None = None,
+    progress: Callable[[EpisodeResult, int, int], None] | None = None,
+) -> dict:
+    """Replay the first `config.episodes` whole demos of a dataset on their own scenes; the report has the layout
+    of `evaluate`'s (method `demo_replay`), written to out_dir/eval.json when given."""
+    spec = load_cell_spec(spec) if isinstance(spec, str) else spec
+    sim_config = sim_config or SimCellConfig()
+    bridge_config = bridge_config or load_bridge_config()
+    demos, skipped = replayable_demos(dataset)
+    if not demos:
+        raise ReplayError(f"{dataset}: no demo can be replayed ({'; '.join(skipped[:3]) or 'the file has none'})")
+    demos = demos[: config.episodes]
+    wall0 = time.perf_counter()
+    results: list[EpisodeResult] = []
+    with DatasetFile(dataset) as ds:
+        layout = DataLayout.from_spec(ds.spec)
+        for i, (name, seed) in enumerate(demos):
+            demo = ds.load_demo(name)
+            episode_config = dataclasses.replace(config, allow_demo_seeds=True, transport_every=0, workers=1,
+                                                 max_episode_s=len(demo) / layout.rate_hz + EXTRA_TIME_S)
+            results.append(run_episode(DemoReplay(demo, layout), spec, i, seed, episode_config, sim_config,
+                                       bridge_config))
+            if progress:
+                progress(results[-1], len(results), len(demos))
+    report = {
+        "checkpoint": {"path": str(dataset), "method": DemoReplay.method},
+        "config": to_dict(config),
+        "sim_config": to_dict(sim_config),
+        "nfe": None,
+        "sampler": None,
+        "seeds": {"first": demos[0][1], "last": demos[-1][1], "demos": [n for n, _ in demos],
+                  "notes": ["training scenes: each demo replayed on its own scene (a ceiling, not a held-out result)"]
+                  + [f"not replayable: {s}" for s in skipped]},
+        "summary": summarize(results),
+        "wall_s": time.perf_counter() - wall0,
+        "machine": machine_info(),
+        "episodes": [r.to_json() for r in results],
+    }
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        save_json(report, Path(out_dir) / "eval.json")
+    return report
