@@ -11,7 +11,7 @@ import cv2
 import h5py
 
 from tp_policy_node.pipeline.config import quick_config
-from tp_wam_bridge.config_io import read_mapping
+from tp_wam_bridge.config_io import read_mapping, to_dict
 
 
 def test_quick_job_writes_report_with_every_section(quick_run):
@@ -56,6 +56,9 @@ def test_quick_job_artifacts_are_real(quick_run):
     # The evaluation ran on the very simulated cell the demos were written with (one file, both recorded).
     sim_written = read_mapping(out / "sim_config.yaml")
     assert ev["sim_config"] == sim_written == read_mapping(out / "demos" / "sim_config.yaml")
+    # ... and with the bridge configuration the job wrote (the shipped one, its executor from config.executor).
+    assert ev["bridge_config"] == read_mapping(out / "bridge_config.yaml")
+    assert ev["bridge_config"]["executor"] == to_dict(cfg.executor)
     video = ev["episodes"][0]["video"]
     cap = cv2.VideoCapture(video)
     assert cap.isOpened() and cap.get(cv2.CAP_PROP_FRAME_COUNT) >= 10

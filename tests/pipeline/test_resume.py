@@ -18,6 +18,8 @@ from tp_policy_node.pipeline.config import quick_config
 from tp_policy_node.pipeline.jobs import run_jobs
 from tp_policy_node.pipeline.main_job import MainJob
 from tp_policy_node.pipeline.stages import PipelineError
+from tp_wam_bridge.config_io import read_mapping, to_dict
+from tp_wam_bridge.control.config import load_bridge_config
 
 
 def copy_run(src: Path, dst: Path, demos: bool = True) -> Path:
@@ -154,3 +156,18 @@ def test_changed_scene_redoes_everything_and_reaches_demos_and_evaluations(quick
 
     assert load_sim_config(sim_file).scene.mug_x_m == (0.66, 0.68)
     assert not (out / "stages" / "demos.json").exists()  # and its stale marker went with it
+
+
+def test_changed_executor_gains_redo_the_evaluations_only(quick_run, tmp_path):
+    """The executor law is part of every evaluation (and the demo replay), and of nothing upstream."""
+    out = copy_run(quick_run[0], tmp_path / "run")
+    cfg = quick_config()
+    stiff = dataclasses.replace(cfg.executor, kp=(750.0, 1000.0, 400.0, 200.0, 10.0, 10.0, 2.5))
+    job = MainJob(dataclasses.replace(cfg, executor=stiff), out, echo=quiet)
+    jobs = job.plan()
+    assert names(jobs) == [*(f"eval_{r.name}" for r in cfg.runs), "eval_demo_replay"]
+    assert job.skipped == ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods)]
+    jobs[0].prepare()  # writes the bridge configuration the evaluations are given
+    written = read_mapping(out / "bridge_config.yaml")
+    assert written["executor"]["kp"] == list(stiff.kp) and written["teleop"] == to_dict(load_bridge_config().teleop)
+    assert all("--bridge-config" in j.argv for j in jobs)

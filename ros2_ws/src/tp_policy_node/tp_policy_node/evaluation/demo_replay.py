@@ -117,6 +117,7 @@ def replay_demos(
         "checkpoint": {"path": str(dataset), "method": DemoReplay.method},
         "config": to_dict(config),
         "sim_config": to_dict(sim_config),
+        "bridge_config": to_dict(bridge_config),
         "nfe": None,
         "sampler": None,
         "seeds": {"first": demos[0][1], "last": demos[-1][1], "demos": [n for n, _ in demos],

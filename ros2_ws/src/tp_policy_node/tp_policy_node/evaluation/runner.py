@@ -185,6 +185,7 @@ def evaluate(
         },
         "config": to_dict(config),
         "sim_config": to_dict(sim_config),  # the scene distribution the episodes were drawn from
+        "bridge_config": to_dict(bridge_config),  # the executor law the chunks were played with
         "nfe": config.nfe if config.nfe is not None else policy.model.method.default_nfe,
         "sampler": config.sampler or policy.config.inference.sampler or policy.model.method.default_sampler,
         "seeds": {"first": seeds[0], "last": seeds[-1], "demo_seeds_known": len(seed_check.demo_seeds.seeds),

@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_wam_bridge.config_io import ConfigError
+from tp_wam_bridge.control.config import ExecutorConfig
 from tp_wam_bridge.sim.config import SimCellConfig
 
 METHODS = ("temporal", "cfm", "ddpm")
@@ -106,6 +107,10 @@ class MainJobConfig:
     # The simulated cell of the demos and of every evaluation (scene region, dynamics, cameras); a YAML names
     # only what differs, e.g. `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
     sim: SimCellConfig = field(default_factory=SimCellConfig)
+    # The bridge's chunk executor in every evaluation and the demo replay (POLICY gains, clamps, streaming
+    # limits); the default is the lab's policy-execution law of the shipped bridge config, e.g. a YAML
+    # `executor: {kp: [750, 1000, 400, 200, 10, 10, 2.5]}` evaluates with the teleop follower's stiffness.
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     demos: DemosConfig = field(default_factory=DemosConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0))

@@ -25,6 +25,7 @@ from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
 from tp_policy_node.pipeline.jobs import Job, run_jobs
 from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
 from tp_wam_bridge.config_io import atomic_write_text, read_mapping, save_json, save_yaml, to_dict
+from tp_wam_bridge.control.config import BridgeConfig
 from tp_wam_bridge.sim.config import SimCellConfig
 
 TOOLS = Path(__file__).resolve().parents[5] / "tools"  # the checkout's tools/ (editable install)
@@ -51,9 +52,12 @@ class Stage:
 
 class StageGraph:
     def __init__(self, out_dir: str | Path, spec: str = "cell_sim", cores: int = 2,
-                 echo: Callable[[str], None] = print, sim: SimCellConfig | None = None):
+                 echo: Callable[[str], None] = print, sim: SimCellConfig | None = None,
+                 bridge: BridgeConfig | None = None):
         self.out = Path(out_dir)
         self.spec = spec
+        # The bridge configuration of every evaluation (None: the shipped one), written beside the run.
+        self.bridge = bridge
         # The simulated cell of the demos and of every evaluation (None: the built-in one); one file for both,
         # so the policies are evaluated on the very scene distribution they were shown.
         self.sim = sim
@@ -88,6 +92,16 @@ class StageGraph:
 
     def _sim_record(self):
         return None if self.sim is None else to_dict(self.sim)
+
+    @property
+    def bridge_config_path(self) -> Path:
+        return self.out / "bridge_config.yaml"
+
+    def _bridge_args(self) -> list[str]:
+        return [] if self.bridge is None else ["--bridge-config", str(self.bridge_config_path)]
+
+    def _bridge_record(self):
+        return None if self.bridge is None else to_dict(self.bridge)
 
     def _add(self, stage: Stage) -> Stage:
         if stage.name in self.stages:
@@ -181,7 +195,7 @@ class StageGraph:
                    checkpoint: str | None = None) -> Stage:
         """checkpoint: a step folder name under the run's checkpoints (None: the run's latest)."""
         fp = fingerprint("eval", self.fp(train_stage), to_dict(base), to_dict(run), self.spec, checkpoint,
-                         self._sim_record())
+                         self._sim_record(), self._bridge_record())
         run_dir = self.stages[train_stage].artifact
 
         def build(stage: Stage) -> Job:
@@ -198,7 +212,8 @@ class StageGraph:
     def replay(self, name: str, dataset_stage: str, base: EvalConfig, episodes: int, out: Path) -> Stage:
         """The dataset's demos replayed as chunks through the bridge on their own scenes (evaluate.py
         --replay-demos): the success a perfect imitator of the demos would have, the learned policies' ceiling."""
-        fp = fingerprint("replay", self.fp(dataset_stage), to_dict(base), episodes, self.spec, self._sim_record())
+        fp = fingerprint("replay", self.fp(dataset_stage), to_dict(base), episodes, self.spec, self._sim_record(),
+                         self._bridge_record())
         dataset = self.stages[dataset_stage].artifact
 
         def build(stage: Stage) -> Job:
@@ -219,9 +234,11 @@ class StageGraph:
             out.mkdir(parents=True, exist_ok=True)
             save_yaml(cfg, cfg_path)
             self._write_sim_config()
+            if self.bridge is not None:
+                save_yaml(self.bridge, self.bridge_config_path)
 
         argv = tool("evaluate.py") + [*what, "--config", str(cfg_path), "--out", str(out), "--spec", self.spec,
-                                      "--quiet", *self._sim_args()]
+                                      "--quiet", *self._sim_args(), *self._bridge_args()]
         return Job(stage.name, argv, self.log(stage.name), deps=self._deps(stage), on_success=self._marker(stage),
                    prepare=prepare)
 

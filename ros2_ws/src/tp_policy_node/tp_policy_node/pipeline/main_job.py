@@ -3,10 +3,12 @@
 Output folder (default runs/demo/):
     main_job.yaml                 the resolved configuration
     sim_config.yaml               the simulated cell of the demos and of the evaluations (config.sim)
+    bridge_config.yaml            the bridge configuration of the evaluations (shipped, with config.executor)
     demos/                        the demo bags (tools/sim_demos.py), renamed into place when all are written
     data/demos.hdf5               the dataset (tools/convert_bags.py) + its summary
     train/<method>/               training runs (tools/train.py): checkpoints, log.csv, loss.png
     eval/<run>/                   closed-loop evaluations (tools/evaluate.py): eval.json, videos/, contact_sheet.png
+    eval/demo_replay/             the demos replayed as chunks on their own scenes: the ceiling (--replay-demos)
     stages/<stage>.json           completion markers (pipeline/stages.py)
     logs/<stage>.log              each job's output
     timings.json                  wall and CPU time of every stage of every invocation
@@ -19,19 +21,22 @@ newest checkpoint; nothing half-written is ever read (stages.py, graph.py).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
 from tp_policy_node.pipeline.config import EvalRun, MainJobConfig
 from tp_policy_node.pipeline.graph import StageGraph
 from tp_policy_node.pipeline.jobs import Job
+from tp_wam_bridge.control.config import load_bridge_config
 
 
 class MainJob:
     def __init__(self, config: MainJobConfig, out_dir: str | Path, echo: Callable[[str], None] = print):
         self.config = config
         self.out = Path(out_dir)
-        self.graph = StageGraph(self.out, config.spec, config.cores, echo, sim=config.sim)
+        bridge = dataclasses.replace(load_bridge_config(), executor=config.executor)
+        self.graph = StageGraph(self.out, config.spec, config.cores, echo, sim=config.sim, bridge=bridge)
         g = self.graph
         g.demos("demos", config.demos, self.demos_dir)
         g.dataset("dataset", "demos", self.dataset)
