@@ -206,7 +206,9 @@ def write_report(job, command: str | None = None) -> Path:
         f"seeds traced); replan `{e.replan}` (K from the checkpoint), latency `{e.latency}` "
         f"(chunks reach the bridge after the measured {'CPU' if e.latency == 'cpu' else e.latency} time of "
         f"their tick), episodes end {e.success_hold_s} s after the mug hangs or at {e.max_episode_s} s; bridge "
-        f"stale-chunk timeout {e.resolved_chunk_timeout_s(0.5)} s.")
+        f"stale-chunk timeout {e.resolved_chunk_timeout_s(0.5)} s; chunk executor kp "
+        f"{'/'.join(f'{k:g}' for k in cfg.executor.kp)}, torque clamp "
+        f"{'/'.join(f'{k:g}' for k in cfg.executor.torque_cap_nm)} N m (`bridge_config.yaml`).")
     add("")
 
     # ------------------------------------------------------------------ success
