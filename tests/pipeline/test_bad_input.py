@@ -72,6 +72,12 @@ def test_demo_tool_rejects_unknown_config_keys(tmp_path, tool):
     cfg.write_text("training: {stepz: 10}\n")
     proc = tool("demo.py", "--quick", "--config", str(cfg), "--out", str(tmp_path / "o"), "--plan")
     assert proc.returncode == 2 and "training.stepz" in proc.stderr
+    cfg.write_text("executor: {kp: [750, 1000]}\nreplay_episodes: 2\n")  # an executor law of two joints
+    proc = tool("demo.py", "--quick", "--config", str(cfg), "--out", str(tmp_path / "o"), "--plan")
+    assert proc.returncode == 2 and "executor.kp: expected 7 items, got 2" in proc.stderr
+    cfg.write_text("replay_episodes: -1\n")
+    proc = tool("demo.py", "--quick", "--config", str(cfg), "--out", str(tmp_path / "o"), "--plan")
+    assert proc.returncode == 2 and "replay_episodes" in proc.stderr
 
 
 def _py(code: str) -> list[str]:
