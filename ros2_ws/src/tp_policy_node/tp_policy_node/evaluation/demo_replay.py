@@ -25,12 +25,11 @@ from tp_policy_node.data.layout import DataLayout
 from tp_policy_node.data.windows import target_indices
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.evaluation.episode import EpisodeResult, run_episode
-from tp_policy_node.evaluation.machine import machine_info
-from tp_policy_node.evaluation.runner import summarize
-from tp_policy_node.evaluation.seeds import dataset_seeds
-from tp_wam_bridge.cell_spec import CellSpec, load_cell_spec
-from tp_wam_bridge.config_io import save_json, to_dict
-from tp_wam_bridge.control.config import BridgeConfig, load_bridge_config
+from tp_policy_node.evaluation.runner import episodes_report, resolve_cell
+from tp_policy_node.evaluation.seeds import provenance_seed
+from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.config_io import save_json
+from tp_wam_bridge.control.config import BridgeConfig
 from tp_wam_bridge.msgs.convert import ChunkData
 from tp_wam_bridge.sim.config import SimCellConfig
 
@@ -67,19 +66,18 @@ class DemoReplay:
                          w.overlap, w.execute, sequence, 0.0)
 
 
-def replayable_demos(path: str | Path) -> tuple[list[tuple[str, int]], list[str]]:
+def replayable_demos(ds: DatasetFile) -> tuple[list[tuple[str, int]], list[str]]:
     """(demo name, scene seed) of every demo that is a whole episode from its bag's start, and why others are not."""
     ok, skipped = [], []
-    with DatasetFile(path) as ds:
-        for name in ds.demo_names:
-            prov = ds.load_demo(name).provenance
-            seeds = dataset_seeds(path, [name])
-            if prov.get("piece", 0) != 0 or prov.get("starts", "bag start") != "bag start":
-                skipped.append(f"{name}: a piece of its bag (piece {prov.get('piece')}, starts {prov.get('starts')})")
-            elif not seeds.seeds:
-                skipped.append(f"{name}: {seeds.unknown[0] if seeds.unknown else 'no scene seed'}")
-            else:
-                ok.append((name, next(iter(seeds.seeds))))
+    for name in ds.demo_names:
+        prov = ds.load_demo(name, keys=()).provenance  # the record only, no arrays
+        seed = provenance_seed(prov)
+        if prov.get("piece", 0) != 0 or prov.get("starts", "bag start") != "bag start":
+            skipped.append(f"{name}: a piece of its bag (piece {prov.get('piece')}, starts {prov.get('starts')})")
+        elif seed is None:
+            skipped.append(f"{name}: no seed record beside its bag {prov.get('source_bag')!r}")
+        else:
+            ok.append((name, seed))
     return ok, skipped
 
 
@@ -94,40 +92,29 @@ def replay_demos(
 ) -> dict:
     """Replay the first `config.episodes` whole demos of a dataset on their own scenes; the report has the layout
     of `evaluate`'s (method `demo_replay`), written to out_dir/eval.json when given."""
-    spec = load_cell_spec(spec) if isinstance(spec, str) else spec
-    sim_config = sim_config or SimCellConfig()
-    bridge_config = bridge_config or load_bridge_config()
-    demos, skipped = replayable_demos(dataset)
-    if not demos:
-        raise ReplayError(f"{dataset}: no demo can be replayed ({'; '.join(skipped[:3]) or 'the file has none'})")
-    demos = demos[: config.episodes]
+    spec, sim_config, bridge_config = resolve_cell(spec, sim_config, bridge_config)
     wall0 = time.perf_counter()
     results: list[EpisodeResult] = []
     with DatasetFile(dataset) as ds:
+        demos, skipped = replayable_demos(ds)
+        if not demos:
+            raise ReplayError(f"{dataset}: no demo can be replayed ({'; '.join(skipped[:3]) or 'the file has none'})")
+        demos = demos[: config.episodes]
         layout = DataLayout.from_spec(ds.spec)
         for i, (name, seed) in enumerate(demos):
-            demo = ds.load_demo(name)
+            demo = ds.load_demo(name, keys=layout.state_keys)  # the states are all a replay plays
             episode_config = dataclasses.replace(config, allow_demo_seeds=True, transport_every=0, workers=1,
                                                  max_episode_s=len(demo) / layout.rate_hz + EXTRA_TIME_S)
             results.append(run_episode(DemoReplay(demo, layout), spec, i, seed, episode_config, sim_config,
                                        bridge_config))
             if progress:
                 progress(results[-1], len(results), len(demos))
-    report = {
-        "checkpoint": {"path": str(dataset), "method": DemoReplay.method},
-        "config": to_dict(config),
-        "sim_config": to_dict(sim_config),
-        "bridge_config": to_dict(bridge_config),
-        "nfe": None,
-        "sampler": None,
-        "seeds": {"first": demos[0][1], "last": demos[-1][1], "demos": [n for n, _ in demos],
-                  "notes": ["training scenes: each demo replayed on its own scene (a ceiling, not a held-out result)"]
-                  + [f"not replayable: {s}" for s in skipped]},
-        "summary": summarize(results),
-        "wall_s": time.perf_counter() - wall0,
-        "machine": machine_info(),
-        "episodes": [r.to_json() for r in results],
-    }
+    seeds = {"first": demos[0][1], "last": demos[-1][1], "demos": [n for n, _ in demos],
+             "notes": ["training scenes: each demo replayed on its own scene (a ceiling, not a held-out result)"]
+             + [f"not replayable: {s}" for s in skipped]}
+    report = episodes_report({"path": str(dataset), "method": DemoReplay.method}, config, sim_config, bridge_config,
+                             nfe=None, sampler=None, seeds=seeds, results=results,
+                             wall_s=time.perf_counter() - wall0)
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         save_json(report, Path(out_dir) / "eval.json")

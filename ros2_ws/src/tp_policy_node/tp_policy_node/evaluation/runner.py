@@ -149,6 +149,32 @@ def summarize(results: list[EpisodeResult]) -> dict:
     }
 
 
+def resolve_cell(spec: CellSpec | str, sim_config: SimCellConfig | None,
+                 bridge_config: BridgeConfig | None) -> tuple[CellSpec, SimCellConfig, BridgeConfig]:
+    """The cell spec, simulated cell and bridge configuration an evaluation runs with (None: the defaults)."""
+    spec = load_cell_spec(spec) if isinstance(spec, str) else spec
+    return spec, sim_config or SimCellConfig(), bridge_config or load_bridge_config()
+
+
+def episodes_report(checkpoint: dict, config: EvalConfig, sim_config: SimCellConfig, bridge_config: BridgeConfig,
+                    nfe: int | None, sampler: str | None, seeds: dict, results: list[EpisodeResult],
+                    wall_s: float) -> dict:
+    """The JSON-able evaluation report (eval.json): what ran, on which cell and executor, and every episode."""
+    return {
+        "checkpoint": checkpoint,
+        "config": to_dict(config),
+        "sim_config": to_dict(sim_config),  # the scene distribution the episodes were drawn from
+        "bridge_config": to_dict(bridge_config),  # the executor law the chunks were played with
+        "nfe": nfe,
+        "sampler": sampler,
+        "seeds": seeds,
+        "summary": summarize(results),
+        "wall_s": wall_s,
+        "machine": machine_info(),
+        "episodes": [r.to_json() for r in results],
+    }
+
+
 def evaluate(
     ckpt,
     config: EvalConfig,
@@ -163,9 +189,7 @@ def evaluate(
 
     Raises CheckpointError for a checkpoint that does not fit the cell and HeldOutError for seeds it saw.
     """
-    spec = load_cell_spec(spec) if isinstance(spec, str) else spec
-    sim_config = sim_config or SimCellConfig()
-    bridge_config = bridge_config or load_bridge_config()
+    spec, sim_config, bridge_config = resolve_cell(spec, sim_config, bridge_config)
     policy = policy or load_policy(ckpt, spec, config.threads)  # refuses a mismatching checkpoint up front
     seeds = config.episode_seeds()
     seed_check = check_held_out(seeds, checkpoint_demo_seeds(policy.meta), config.allow_demo_seeds)
@@ -174,27 +198,21 @@ def evaluate(
     results = run_episodes(ckpt, spec, config, sim_config, bridge_config, out, progress,
                            policy=policy if config.workers <= 1 else None)
     meta = policy.meta
-    report = {
-        "checkpoint": {
-            "path": str(ckpt),
-            "method": policy.method,
-            "step": meta.get("step"),
-            "preset": (meta.get("train") or {}).get("preset"),
-            "parameters": meta.get("parameter_counts"),
-            "dataset": (meta.get("dataset") or {}).get("path"),
-        },
-        "config": to_dict(config),
-        "sim_config": to_dict(sim_config),  # the scene distribution the episodes were drawn from
-        "bridge_config": to_dict(bridge_config),  # the executor law the chunks were played with
-        "nfe": config.nfe if config.nfe is not None else policy.model.method.default_nfe,
-        "sampler": config.sampler or policy.config.inference.sampler or policy.model.method.default_sampler,
-        "seeds": {"first": seeds[0], "last": seeds[-1], "demo_seeds_known": len(seed_check.demo_seeds.seeds),
-                  "overlap": list(seed_check.overlap), "notes": list(seed_check.notes)},
-        "summary": summarize(results),
-        "wall_s": time.perf_counter() - wall0,
-        "machine": machine_info(),
-        "episodes": [r.to_json() for r in results],
+    checkpoint = {
+        "path": str(ckpt),
+        "method": policy.method,
+        "step": meta.get("step"),
+        "preset": (meta.get("train") or {}).get("preset"),
+        "parameters": meta.get("parameter_counts"),
+        "dataset": (meta.get("dataset") or {}).get("path"),
     }
+    report = episodes_report(
+        checkpoint, config, sim_config, bridge_config,
+        nfe=config.nfe if config.nfe is not None else policy.model.method.default_nfe,
+        sampler=config.sampler or policy.config.inference.sampler or policy.model.method.default_sampler,
+        seeds={"first": seeds[0], "last": seeds[-1], "demo_seeds_known": len(seed_check.demo_seeds.seeds),
+               "overlap": list(seed_check.overlap), "notes": list(seed_check.notes)},
+        results=results, wall_s=time.perf_counter() - wall0)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         sheet = next((r for r in results if r.contact_frames), None)

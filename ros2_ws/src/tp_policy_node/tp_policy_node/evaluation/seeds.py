@@ -44,6 +44,12 @@ def _bag_seed(source_bag: str) -> int | None:
     return int(seed) if isinstance(seed, int) else None
 
 
+def provenance_seed(provenance: dict) -> int | None:
+    """A demo's scene seed from its provenance record (through its source bag's metadata); None: untraceable."""
+    bag = provenance.get("source_bag")
+    return _bag_seed(bag) if bag else None
+
+
 def dataset_seeds(path: str | Path, demos: list[str] | None = None) -> DemoSeeds:
     """Scene seeds of the demos of a dataset file (all demos, or those named)."""
     path = Path(path)
@@ -61,10 +67,9 @@ def dataset_seeds(path: str | Path, demos: list[str] | None = None) -> DemoSeeds
                     unknown.append(f"{name}: not in {path}")
                     continue
                 prov = json.loads(group.attrs.get("provenance", "{}"))
-                bag = prov.get("source_bag")
-                seed = _bag_seed(bag) if bag else None
+                seed = provenance_seed(prov)
                 if seed is None:
-                    unknown.append(f"{name}: no seed record beside its bag {bag!r}")
+                    unknown.append(f"{name}: no seed record beside its bag {prov.get('source_bag')!r}")
                 else:
                     seeds.add(seed)
     except (OSError, json.JSONDecodeError) as exc:

@@ -46,6 +46,7 @@ def table1(study) -> tuple[list[str], dict]:
     per = defaultdict(lambda: defaultdict(list))  # (style, method) -> seed -> [rates over checkpoints]
     transport = defaultdict(list)
     grasped = defaultdict(list)  # (style, method) -> grasped rate of every evaluation
+    nfe = {}  # (style, method) -> the NFE it was evaluated at (the study's, from the method's default)
     for e in study.evals:
         if e["experiment"] != "table1":
             continue
@@ -54,6 +55,7 @@ def table1(study) -> tuple[list[str], dict]:
             continue
         per[(e["style"], e["method"])][e["seed"]].append(s["success_rate"])
         grasped[(e["style"], e["method"])].append(_grasped(s))
+        nfe[(e["style"], e["method"])] = e["nfe"]
         if s["transport_ee"]["mean"] is not None:
             transport[(e["style"], e["method"])].append((s["transport_ee"]["mean"], s["straightness_ee"]["mean"],
                                                         s["latency_cpu_ms"]["median"]))
@@ -66,8 +68,8 @@ def table1(study) -> tuple[list[str], dict]:
         av = [float(np.mean(v)) for v in seeds.values()]
         n_ck = max(len(v) for v in seeds.values())
         label = _label(method)
-        nfe = 100 if method == "ddpm" else 10
-        lines.append(f"| {style} | {label} | {nfe} | {100 * np.mean(mx):.1f} +- {100 * np.std(mx):.1f} | "
+        lines.append(f"| {style} | {label} | {nfe[(style, method)]} | "
+                     f"{100 * np.mean(mx):.1f} +- {100 * np.std(mx):.1f} | "
                      f"{100 * np.mean(av):.1f} +- {100 * np.std(av):.1f} | "
                      f"{100 * np.mean(grasped[(style, method)]):.0f}% | {len(seeds)} x {n_ck} |")
         data[(style, method)] = (mx, av)
