@@ -68,19 +68,24 @@ def test_schedule_skips_stale_states_and_reports_mode_changes_at_once(sim_spec):
 
 
 def test_publish_queue_hands_over_in_order_and_drops_oldest_when_full():
-    got, gate = [], threading.Event()
+    got, gate, publishing = [], threading.Event(), threading.Event()
 
     def publish(item):
+        publishing.set()
         gate.wait(5.0)
         got.append(item)
 
     q = PublishQueue(publish, capacity=100)
     q.start()
-    for i in range(250):
+    # The publisher thread takes whatever is queued as one batch: wait until it holds item 0 alone, so that
+    # the drop count does not depend on when the scheduler switches threads.
+    q.put(0)
+    assert publishing.wait(5.0)
+    for i in range(1, 250):
         q.put(i)
     gate.set()
     q.stop()
-    assert q.dropped >= 100 and got == sorted(got) and got[-1] == 249
+    assert q.dropped == 249 - 100 and got == [0, *range(150, 250)]
     assert q.published == len(got) == 250 - q.dropped
 
 
