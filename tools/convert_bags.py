@@ -29,6 +29,12 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=1, help="bags converted in parallel (processes)")
     p.add_argument("--config", help="converter config YAML (ConverterConfig: episodes, stamp policies, ...)")
     p.add_argument("--on-gap", choices=["split", "drop"], help="override episodes.on_gap")
+    p.add_argument("--backward-stamps", choices=["drop", "fail"],
+                   help="override backward_stamps: drop messages whose stamp goes back (default, counted in the "
+                        "summary) or fail the bag")
+    p.add_argument("--hand-command-from", choices=["applied", "hand_joint_states"],
+                   help="override hand_command_from: read the applied hand command from /bhand/command_applied "
+                        "(default) or derive it from the hand's joint states (bags of the raw drivers)")
     p.add_argument("--min-demo-s", type=float, help="override episodes.min_demo_s")
     p.add_argument("--no-salvage", action="store_true", help="skip truncated bags instead of salvaging them")
     p.add_argument("--strict", action="store_true", help="write nothing if any bag fails")
@@ -43,6 +49,10 @@ def main(argv=None) -> int:
         if args.min_demo_s is not None:
             episodes = dataclasses.replace(episodes, min_demo_s=args.min_demo_s)
         config = dataclasses.replace(config, episodes=episodes, salvage=config.salvage and not args.no_salvage)
+        if args.backward_stamps:
+            config = dataclasses.replace(config, backward_stamps=args.backward_stamps)
+        if args.hand_command_from:
+            config = dataclasses.replace(config, hand_command_from=args.hand_command_from)
         bags = find_bags(args.bags)
     except (ConfigError, BagError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tp_policy_node.data.converter import ConverterConfig, convert_bags
+from tp_policy_node.data.converter import ConverterConfig, convert_bags, format_summary
 from tp_policy_node.data.dataset_file import DatasetFile
 from tp_policy_node.data.episodes import EpisodeRule
 from tp_policy_node.data.synthetic_bags import replace_fields, restamp
@@ -48,13 +48,25 @@ def test_joint_names_not_matching_the_spec(make_bag, tmp_path, sim_spec):
     assert FOLLOWER in rep["error"] and "lacks joints ['wam_j7']" in rep["error"] and "t=1700000000.8" in rep["error"]
 
 
-def test_backwards_stamps_fail_duplicates_are_dropped_and_counted(make_bag, tmp_path, sim_spec):
+def test_backwards_stamps_are_dropped_by_default_or_fail_duplicates_are_dropped_and_counted(make_bag, tmp_path,
+                                                                                            sim_spec):
     def backwards(topic, i, t, msg):
         return restamp(msg, t - 0.5) if topic == FOLLOWER and i == 700 else msg
 
-    rep = _one(_convert([make_bag("back", edit=backwards)], sim_spec, tmp_path / "a.hdf5"))
+    bag = make_bag("back", edit=backwards)
+    s = _convert([bag], sim_spec, tmp_path / "a0.hdf5")
+    rep = _one(s)
+    assert rep["status"] == "converted" and len(rep["demos"]) == 1 and rep["rejected"][FOLLOWER] == {"backwards": 1}
+    # One stamp 0.5 s back is no 0.5 s gap (intervals run between the messages kept).
+    assert rep["topics"][FOLLOWER]["backwards"] == 1 and rep["topics"][FOLLOWER]["gaps"] == 0
+    assert rep["topics"][FOLLOWER]["max_interval_s"] < 0.01
+    text = format_summary(s)
+    assert f"{FOLLOWER}: dropped 1 message(s): 1 backwards (backward_stamps: drop)" in text
+    rep = _one(_convert([bag], sim_spec, tmp_path / "a.hdf5", backward_stamps="fail"))
     assert rep["status"] == "failed" and "stamp goes back" in rep["error"] and FOLLOWER in rep["error"]
     assert "t=1700000000.9" in rep["error"]  # the offending stamp, 1.4 s - 0.5 s
+    assert "backward_stamps: fail, set backward_stamps: drop" in rep["error"]
+    assert "--backward-stamps drop" in rep["error"]
 
     def duplicate(topic, i, t, msg):
         return [msg, msg] if topic == FOLLOWER and i % 100 == 5 else msg
@@ -63,7 +75,7 @@ def test_backwards_stamps_fail_duplicates_are_dropped_and_counted(make_bag, tmp_
     assert rep["status"] == "converted" and rep["rejected"][FOLLOWER] == {"duplicate": 15}
     assert rep["topics"][FOLLOWER]["duplicates"] == 15
     rep = _one(_convert([make_bag("dup2", edit=duplicate)], sim_spec, tmp_path / "c.hdf5", duplicate_stamps="fail"))
-    assert rep["status"] == "failed" and "duplicated stamp" in rep["error"]
+    assert rep["status"] == "failed" and "duplicated stamp" in rep["error"] and "duplicate_stamps: fail" in rep["error"]
 
 
 def test_gap_splits_or_drops_and_is_reported(make_bag, tmp_path, sim_spec):
@@ -129,10 +141,11 @@ def test_failed_bag_never_corrupts_the_output(make_bag, tmp_path, sim_spec):
     good = make_bag("good", duration_s=2.0)
     bad = make_bag("bad", edit=lambda topic, i, t, m: restamp(m, t - 1) if topic == FOLLOWER and i == 900 else m)
     out = tmp_path / "ds.hdf5"
-    s = convert_bags([good, bad], sim_spec, out, ConverterConfig(), progress=False, strict=True)
+    refuse = ConverterConfig(backward_stamps="fail")
+    s = convert_bags([good, bad], sim_spec, out, refuse, progress=False, strict=True)
     assert s["output"] is None and not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bags", "ds.summary.json"]
-    s = convert_bags([good, bad], sim_spec, out, ConverterConfig(), progress=False)
+    s = convert_bags([good, bad], sim_spec, out, refuse, progress=False)
     with DatasetFile(out) as ds:
         assert [ds.load_demo(n).provenance["source_bag"] for n in ds.demo_names] == [str(good)]
     assert s["totals"] == {**s["totals"], "converted": 1, "failed": 1}

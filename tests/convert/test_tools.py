@@ -44,10 +44,14 @@ def test_inspect_reports_rates_gaps_and_spec_problems(make_bag, sim_spec):
 
     bad = inspect_bag(make_bag("bad", edit=faults), sim_spec)
     text = "\n".join(bad.errors)
+    warned = "\n".join(bad.warnings)
     assert not bad.ok
     assert "camera wrist (/cameras/wrist/image_raw): no messages" in text
-    assert "follower (/follower/joint_states): 1 gap(s) longer than 0.050 s (first at t=1700000000.998" in text
-    assert "hand (/bhand/joint_states): 1 stamp(s) go backwards (first at t=1700000000.5" in text
+    # What the converter repairs is a warning that says what conversion will do.
+    assert "follower (/follower/joint_states): 1 gap(s) longer than 0.050 s (first at t=1700000000.998" in warned
+    assert "conversion splits the demo there (episodes.on_gap: split" in warned
+    assert "hand (/bhand/joint_states): 1 stamp(s) go backwards (first at t=1700000000.5" in warned
+    assert "conversion drops these messages (backward_stamps: drop)" in warned
 
 
 def test_inspect_and_convert_tools(make_bag, tmp_path, sim_spec):

@@ -32,7 +32,17 @@ from typing import Any, Literal
 import h5py
 import numpy as np
 
-from tp_policy_node.data.bag_inspect import COMPRESSED, HAND_COMMAND, IMAGE, JOINT_STATE, TopicStats, expected_topics
+from tp_policy_node.data.bag_inspect import (
+    COMPRESSED,
+    HAND_COMMAND,
+    IMAGE,
+    JOINT_STATE,
+    TOPIC_COLUMN,
+    TopicStats,
+    expected_topics,
+    missing_topic_hint,
+    read_fields,
+)
 from tp_policy_node.data.bag_reader import BagError, BagSource, header_stamp_s
 from tp_policy_node.data.dataset_file import DatasetWriter
 from tp_policy_node.data.episodes import EpisodeAssembler, EpisodeRule
@@ -46,6 +56,8 @@ from tp_wam_bridge.msgs.typestore import jazzy_typestore
 
 Policy = Literal["drop", "fail"]
 CONVERTER_VERSION = 1
+# The converter config key that decides each kind of rejected message (named in errors and summaries).
+POLICY_KEYS = {"duplicate": "duplicate_stamps", "backwards": "backward_stamps", "not_finite": "non_finite_joints"}
 
 
 @dataclass(frozen=True)
@@ -54,8 +66,13 @@ class ConverterConfig:
 
     episodes: EpisodeRule = field(default_factory=EpisodeRule)
     duplicate_stamps: Policy = "drop"  # a message whose stamp equals the previous one on its topic
-    backward_stamps: Policy = "fail"  # a stamp older than the previous one (a clock jump: the bag is suspect)
+    # A stamp older than the newest one on its topic (clock steps, multi-threaded publishers): dropped and
+    # counted by default; `fail` refuses the bag.
+    backward_stamps: Policy = "drop"
     non_finite_joints: Policy = "drop"  # a JointState / HandCommand holding NaN or Inf
+    # Where the state's applied hand command comes from: the bridge's /bhand/command_applied, or derived from
+    # the hand's joint states (`derived_hand_command`) for a bag of the raw drivers, which has no applied topic.
+    hand_command_from: Literal["applied", "hand_joint_states"] = "applied"
     salvage: bool = True  # read the readable part of truncated MCAP files (and bags that fail mid-way)
     max_reorder_s: float = 1.0  # a stream this far behind the others is treated as stopped
     image_compression: Literal["lzf", "gzip", "none"] = "lzf"
@@ -66,6 +83,23 @@ class ConverterConfig:
             raise ValueError(f"max_reorder_s must be > 0, got {self.max_reorder_s}")
         if self.block_messages < 1:
             raise ValueError(f"block_messages must be >= 1, got {self.block_messages}")
+
+
+def derived_hand_command(t0_s: float, q0: np.ndarray, t1_s: float, q1: np.ndarray, spread_index: int,
+                         max_velocity_rad_s: float) -> cv.HandCommandData:
+    """The applied hand command stamped t1, derived from two hand joint-state samples (for bags without the
+    bridge's /bhand/command_applied, e.g. recorded from the raw drivers).
+
+    tp_msgs/HandCommand holds velocities [rad/s]: spread = the spread joint's velocity, grasp = the mean velocity
+    of the finger joints (every other hand joint; positive closes), both by backward difference over the two
+    samples and clipped to the hand's max_velocity_rad_s. It equals the command while the fingers move freely;
+    a finger stalled on the object reads 0 where the operator still commanded closing.
+    """
+    v = (np.asarray(q1, dtype=np.float64) - np.asarray(q0, dtype=np.float64)) / (t1_s - t0_s)
+    fingers = np.delete(v, spread_index)
+    spread = float(np.clip(v[spread_index], -max_velocity_rad_s, max_velocity_rad_s))
+    grasp = float(np.clip(fingers.mean() if fingers.size else 0.0, -max_velocity_rad_s, max_velocity_rad_s))
+    return cv.HandCommandData(t1_s, spread, grasp)
 
 
 class BagConversionError(RuntimeError):
@@ -85,7 +119,11 @@ class _BagConverter:
         self.store = jazzy_typestore()
         self.receive = spec.resample.stamps == "receive"
         self.resampler = Resampler(spec, max_reorder_s=config.max_reorder_s, retention_s=float("inf"))
-        self.expected = expected_topics(spec)
+        self.expected = expected_topics(spec, config.hand_command_from)
+        self.derive_hand = config.hand_command_from == "hand_joint_states" and \
+            "hand_command_applied" in self.resampler.inputs
+        self._hand_prev: tuple[float, np.ndarray] | None = None
+        self.derived_hand_commands = 0
         self.stats: dict[str, TopicStats] = {}
         self.rejected: dict[str, dict[str, int]] = {}
         self.decoders: dict[str, JointStateBatchDecoder] = {}
@@ -104,11 +142,15 @@ class _BagConverter:
         if not topics or not any(t.count for t in topics.values()):
             raise self.fail("the bag is empty (no messages)")
         needed = {name: topic for name, topic in self.resampler.inputs.items()}
+        if self.derive_hand:
+            del needed["hand_command_applied"]
+            needed.setdefault("hand", self.spec.hand.state.topic)
         missing = [f"{name} ({topic})" for name, topic in needed.items() if topic not in topics]
         if missing:
+            hints = "".join(missing_topic_hint(self.spec, t, topics) for t in needed.values() if t not in topics)
             raise self.fail(
                 f"missing required topic(s) {missing} (the bag has {sorted(topics)}); "
-                f"check the recording against the cell spec {self.spec.name!r} (tools/inspect_bag.py)"
+                f"check the recording against the cell spec {self.spec.name!r} (tools/inspect_bag.py)" + hints
             )
         for name, topic in needed.items():
             exp = self.expected[topic]
@@ -141,13 +183,20 @@ class _BagConverter:
     def _rejections(self, topic: str, rejected: Sequence[Rejected]) -> None:
         for r in rejected:
             if self._policy_for(r.kind) == "fail":
-                raise self.fail(f"{r.input}: {r.reason}", topic, r.stamp_s)
+                key = POLICY_KEYS.get(r.kind)
+                how = ""
+                if key:
+                    flag = " (tools/convert_bags.py --backward-stamps drop)" if r.kind == "backwards" else ""
+                    how = f"; the converter config says {key}: fail, set {key}: drop{flag} to drop such messages"
+                raise self.fail(f"{r.input}: {r.reason}{how}", topic, r.stamp_s)
             counts = self.rejected.setdefault(topic, {})
             counts[r.kind] = counts.get(r.kind, 0) + 1
 
     def _joint_handler(self, source: str, topic: str):
         decoder = self.decoders[topic]
         joints = self.spec.source_joints(source)
+        read = read_fields(self.spec, source) if source in self.resampler.inputs else ()
+        derive = self.derive_hand and source == "hand"
 
         def handle(datas, logs):
             try:
@@ -157,25 +206,60 @@ class _BagConverter:
                 stamp = header_stamp_s(datas[i])
                 raise self.fail(f"{exc}; the cell spec expects joints {list(joints)}", topic,
                                 stamp if stamp is not None else logs[i]) from None
-            self.stats[topic].add(batch.stamps_s, logs)
+            arrays = {"position": batch.position, "velocity": batch.velocity, "effort": batch.effort}
+            valid = np.ones(len(batch.stamps_s), dtype=bool)
+            columns = {}
+            for name in read:
+                arr = arrays[name]
+                if arr is None:
+                    continue
+                valid &= np.all(np.isfinite(arr), axis=1)
+                for j, joint in enumerate(joints):
+                    columns[joint if name == "position" else f"{joint}.{name}"] = arr[:, j]
+            stats = self.stats[topic]
+            stats.add_values(batch.stamps_s, columns)
+            # Gaps are measured between the messages kept: the hole NaN messages leave is the gap it will be.
+            stats.add(batch.stamps_s, logs, valid if read else None)
             rec = logs if self.receive else None
-            self._rejections(topic, self.resampler.push_joint_states(
-                source, batch.stamps_s, batch.position, batch.velocity, batch.effort, rec))
+            if read:
+                self._rejections(topic, self.resampler.push_joint_states(
+                    source, batch.stamps_s, batch.position, batch.velocity, batch.effort, rec))
+            if derive:
+                self._derive_hand_commands(batch.stamps_s, batch.position, logs)
 
         return handle
 
+    def _derive_hand_commands(self, stamps, position, logs) -> None:
+        hand = self.spec.hand
+        names = hand.state.joints
+        spread = next((i for i, n in enumerate(names) if "spread" in n), 0)
+        for t, q, log in zip(stamps.tolist(), position, logs.tolist()):
+            if not np.all(np.isfinite(q)) or (self._hand_prev is not None and t <= self._hand_prev[0]):
+                continue  # the hand's own stream reports these (non_finite / stamp counts)
+            if self._hand_prev is not None:
+                cmd = derived_hand_command(*self._hand_prev, t, q, spread, hand.max_velocity_rad_s)
+                r = self.resampler.push_hand_command_applied(cmd, log if self.receive else None)
+                if r is not None:
+                    self._rejections(hand.state.topic, [r])
+                self.derived_hand_commands += 1
+            self._hand_prev = (t, np.array(q, dtype=np.float64))
+
     def _hand_command_handler(self, topic: str):
         def handle(datas, logs):
-            stamps = []
+            stamps, values = [], []
             for data, log in zip(datas, logs):
                 msg = self.store.deserialize_cdr(data, HAND_COMMAND)
                 stamp = cv.stamp_to_s(msg.header.stamp)
                 stamps.append(stamp)
                 cmd = cv.HandCommandData(stamp, float(msg.spread_velocity_rad_s), float(msg.grasp_velocity_rad_s))
+                values.append((cmd.spread_velocity_rad_s, cmd.grasp_velocity_rad_s))
                 r = self.resampler.push_hand_command_applied(cmd, log if self.receive else None)
                 if r is not None:
                     self._rejections(topic, [r])
-            self.stats[topic].add(np.array(stamps), logs)
+            vals = np.array(values, dtype=np.float64).reshape(-1, 2)
+            self.stats[topic].add_values(np.array(stamps), {"spread_velocity": vals[:, 0],
+                                                            "grasp_velocity": vals[:, 1]})
+            self.stats[topic].add(np.array(stamps), logs, np.all(np.isfinite(vals), axis=1))
 
         return handle
 
@@ -244,6 +328,7 @@ class _BagConverter:
             "salvaged": self.bag.salvaged,
             "stamps": self.spec.resample.stamps,
             "joints": self.spec.resample.joints,
+            "hand_command_from": self.config.hand_command_from,
         }
         self.assembler = EpisodeAssembler(self.spec, self.config.episodes, writer, provenance)
         self._mode_i = 0
@@ -337,6 +422,7 @@ def convert_bag(path: str | os.PathLike, spec: CellSpec, config: ConverterConfig
                 read_error=conv.read_error,
                 skipped_ticks=conv.resampler.skipped_ticks,
                 topics={t: s.to_dict() for t, s in conv.stats.items()},
+                derived_hand_commands=conv.derived_hand_commands if conv.derive_hand else None,
                 fast_joint_rows=sum(d.fast_rows for d in conv.decoders.values()),
                 slow_joint_rows=sum(d.slow_rows for d in conv.decoders.values()),
             )
@@ -485,13 +571,15 @@ def _summary(reports, spec, config, out, workers, elapsed, strict) -> dict:
     for r in reports:
         for t, s in r.get("topics", {}).items():
             agg = topics.setdefault(t, {"type": s["type"], "count": 0, "duration_s": 0.0, "gaps": 0,
-                                        "max_interval_s": 0.0, "duplicates": 0, "backwards": 0, "_intervals": 0})
+                                        "max_interval_s": 0.0, "duplicates": 0, "backwards": 0,
+                                        "non_finite_messages": 0, "_intervals": 0})
             agg["count"] += s["count"]
             agg["_intervals"] += max(s["count"] - 1, 0)
             agg["duration_s"] += s["duration_s"]
             agg["gaps"] += s["gaps"]
             agg["duplicates"] += s["duplicates"]
             agg["backwards"] += s["backwards"]
+            agg["non_finite_messages"] += s.get("non_finite_messages", 0)
             agg["max_interval_s"] = max(agg["max_interval_s"], s["max_interval_s"])
     for agg in topics.values():
         n = agg.pop("_intervals")
@@ -529,13 +617,24 @@ def format_summary(summary: dict) -> str:
         if r.get("error"):
             lines.append(f"            {r['error']}")
         for topic, kinds in (r.get("rejected") or {}).items():
-            lines.append(f"            {topic}: dropped messages {kinds}")
-    lines.append(f"{'topic':34} {'type':32} {'msgs':>8} {'rate Hz':>8} {'max gap s':>9} {'gaps':>5} {'dup':>4} "
-                 f"{'back':>4}")
+            parts = ", ".join(f"{n} {kind.replace('_', '-')} ({POLICY_KEYS[kind]}: drop)" if kind in POLICY_KEYS
+                              else f"{n} {kind}" for kind, n in kinds.items())
+            lines.append(f"            {topic}: dropped {sum(kinds.values())} message(s): {parts}")
+            for col, nf in ((r.get("topics") or {}).get(topic, {}).get("non_finite") or {}).items():
+                span = nf["last_s"] - nf["first_s"]
+                runs = f" in {nf['runs']} runs" if nf["runs"] > 1 else ""
+                lines.append(f"              NaN/Inf in {col}: {nf['messages']} message(s){runs} at "
+                             f"t={nf['first_s']:.3f}..{nf['last_s']:.3f} s ({span:.3f} s)")
+        if r.get("derived_hand_commands") is not None:
+            lines.append(f"            applied hand command derived from the hand's joint states "
+                         f"({r['derived_hand_commands']} commands; hand_command_from: hand_joint_states)")
+    w = max([TOPIC_COLUMN] + [len(t) for t in summary["topics"]])
+    lines.append(f"{'topic':{w}} {'type':32} {'msgs':>8} {'rate Hz':>8} {'max gap s':>9} {'gaps':>5} {'dup':>4} "
+                 f"{'back':>4} {'NaN':>5}")
     for t, s in sorted(summary["topics"].items()):
         rate = f"{s['rate_hz']:8.2f}" if s["rate_hz"] is not None else f"{'-':>8}"
-        lines.append(f"{t:34} {s['type']:32} {s['count']:8d} {rate} {s['max_interval_s']:9.4f} {s['gaps']:5d} "
-                     f"{s['duplicates']:4d} {s['backwards']:4d}")
+        lines.append(f"{t:{w}} {s['type']:32} {s['count']:8d} {rate} {s['max_interval_s']:9.4f} {s['gaps']:5d} "
+                     f"{s['duplicates']:4d} {s['backwards']:4d} {s.get('non_finite_messages', 0):5d}")
     tot = summary["totals"]
     lines.append(
         f"{tot['bags']} bags: {tot['converted']} converted, {tot['failed']} failed, {tot['no_demos']} without demos; "
