@@ -341,4 +341,8 @@ def load_cell_spec(path_or_name: str | Path = "cell_sim") -> CellSpec:
     """Load a cell spec from a YAML file, or a built-in one by name ('cell_sim', 'cell_real')."""
     text = str(path_or_name)
     path = builtin_spec_path(text) if text in BUILTIN_SPECS else Path(text)
+    if not path.exists() and not path.suffix and len(path.parts) == 1:
+        # A bare name is meant as a built-in spec (a typo like 'cell_reel'), not as a file in the current folder.
+        raise ConfigError("", f"unknown built-in cell spec {text!r} (built-in: {', '.join(BUILTIN_SPECS)}); "
+                              "or give the path of a cell spec YAML file")
     return from_dict(CellSpec, read_mapping(path), source=str(path))

@@ -44,6 +44,7 @@ class SyntheticBagOptions:
     compressed_codec: Literal["jpeg", "png"] = "jpeg"  # for cameras whose transport is compressed
     image_encoding: str = "rgb8"
     leader: bool = True
+    hand_command_applied: bool = True  # False: no applied topic at all, as a recording of the raw drivers
     arbitration: bool = True
     seed: int = 0
 
@@ -121,7 +122,8 @@ def write_synthetic_bag(
             grasp = float(np.sign(np.sin(0.5 * (t - o.t0_s)))) * 0.5
             yield i, t, t + o.hand_delay_s, cv.hand_command_to_msg(f, cv.HandCommandData(t, 0.0, grasp))
 
-    streams.append((spec.hand.applied_topic, "tp_msgs/msg/HandCommand", "default", applied()))
+    if o.hand_command_applied:
+        streams.append((spec.hand.applied_topic, "tp_msgs/msg/HandCommand", "default", applied()))
 
     if o.arbitration:
         def arbitration():
