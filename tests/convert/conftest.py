@@ -21,9 +21,10 @@ def make_bag(tmp_path, sim_spec):
     return make
 
 
-def rechunk_zstd(bag: Path) -> None:
-    """Rewrite a bag's MCAP file with zstd-compressed chunks by the official `mcap` writer, as
-    `ros2 bag record -s mcap --storage-preset-profile zstd_fast` stores them (metadata.yaml stays valid)."""
+def rechunk_zstd(bag: Path, compression: str = "zstd") -> None:
+    """Rewrite a bag's MCAP file with zstd- (or lz4-) compressed chunks by the official `mcap` writer, as
+    `ros2 bag record -s mcap --storage-preset-profile zstd_fast` stores them (metadata.yaml stays valid); lz4 is
+    what rosbag2's MCAP plugin writes with `storage_config.yaml` `compression: Lz4` (and the mcap CLI's default)."""
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
@@ -32,8 +33,9 @@ def rechunk_zstd(bag: Path) -> None:
     with open(src, "rb") as fin, open(tmp, "wb") as fout:
         reader = make_reader(fin)
         summary = reader.get_summary()
-        writer = Writer(fout, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
-        writer.start(profile="ros2", library="mcap-python (tests: zstd_fast-like)")
+        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}[compression]
+        writer = Writer(fout, compression=kind, chunk_size=256 * 1024)
+        writer.start(profile="ros2", library=f"mcap-python (tests: {compression} chunks)")
         schema_ids = {}
         for sid, schema in summary.schemas.items():
             schema_ids[sid] = writer.register_schema(schema.name, schema.encoding, schema.data)

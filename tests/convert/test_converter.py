@@ -22,13 +22,21 @@ def _load(path):
         return ds.attrs, [ds.load_demo(n) for n in ds.demo_names], ds.spec
 
 
-def test_mcap_sqlite_and_zstd_chunks_give_the_same_dataset(make_bag, zstd_rechunk, tmp_path, sim_spec):
+def test_mcap_sqlite_zstd_and_lz4_chunks_give_the_same_dataset(make_bag, zstd_rechunk, tmp_path, sim_spec):
+    from mcap.reader import make_reader
+
     mcap = make_bag("mcap")
     sqlite = make_bag("sqlite", storage="sqlite3")
     zstd = make_bag("zstd")
     zstd_rechunk(zstd)
+    lz4 = make_bag("lz4")
+    zstd_rechunk(lz4, "lz4")  # rosbags' MCAP reader imports lz4 (requirements.txt lists it)
+    for bag, kind in ((zstd, "zstd"), (lz4, "lz4")):
+        with open(next(bag.glob("*.mcap")), "rb") as f:
+            chunks = make_reader(f).get_summary().chunk_indexes
+        assert chunks and {c.compression for c in chunks} == {kind}
     results = {}
-    for name, bag in (("mcap", mcap), ("sqlite", sqlite), ("zstd", zstd)):
+    for name, bag in (("mcap", mcap), ("sqlite", sqlite), ("zstd", zstd), ("lz4", lz4)):
         s = convert_bags([bag], sim_spec, tmp_path / f"{name}.hdf5", progress=False)
         assert s["totals"]["converted"] == 1, s["bags"][0]["error"]
         results[name] = _load(tmp_path / f"{name}.hdf5")
@@ -44,7 +52,7 @@ def test_mcap_sqlite_and_zstd_chunks_give_the_same_dataset(make_bag, zstd_rechun
     prov = demo.provenance
     assert prov["source_bag"] == str(mcap) and prov["t_start_s"] == t[0] and prov["ticks"] == 29
     assert prov["dropped_ticks_before"] == 1 and prov["bag_time_range_s"][0] < t[0]
-    for other in ("sqlite", "zstd"):
+    for other in ("sqlite", "zstd", "lz4"):
         (d,) = results[other][1]
         for key in demo.obs:
             np.testing.assert_array_equal(d.obs[key], demo.obs[key])
