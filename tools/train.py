@@ -5,6 +5,7 @@
     python tools/train.py --data ... --out ... --method cfm --steps 3000
     python tools/train.py --config my_train.yaml --out runs/train/x --set policy.method.eps=0.5
     python tools/train.py --data ... --out ... --resume                            # continue the run exactly
+    python tools/train.py --data ... --out ... --resume-or-start                   # continue, or start if none
     torchrun --nproc-per-node 4 tools/train.py --preset paper --data ... --out ...  # multi-GPU / multi-node DDP
 
 The config is tp_policy_node.train.config.TrainConfig: a preset (cpu | paper | dp) with the YAML's and the flags'
@@ -42,7 +43,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--device", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--threads", type=int, help="torch intra-op threads")
     p.add_argument("--time-limit-s", type=float, help="stop early (with a checkpoint) after this long")
-    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the latest checkpoint in --out; refused (exit 2) when --out has none")
+    p.add_argument("--resume-or-start", action="store_true",
+                   help="continue from the latest checkpoint in --out, or start at step 0 when there is none (said)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, e.g. --set policy.method.eps=0.5 (value parsed as YAML)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -84,7 +88,8 @@ def main(argv=None) -> int:
     ctx = init_distributed(config.device)
     try:
         try:
-            trainer = Trainer(config, args.out, resume=args.resume, ctx=ctx)
+            trainer = Trainer(config, args.out, resume=args.resume or args.resume_or_start, ctx=ctx,
+                              start_if_no_checkpoint=args.resume_or_start)
         except (DatasetError, CheckpointError) as exc:  # a missing / corrupt dataset or checkpoint: say which
             print(f"train.py: {exc}", file=sys.stderr)
             return 2
@@ -95,7 +100,8 @@ def main(argv=None) -> int:
                 f"encoder {counts['encoder'] / 1e6:.2f}M, total {counts['total'] / 1e6:.2f}M; "
                 f"{len(trainer.train_set)} training windows from {len(trainer.train_names)} demos, "
                 f"{len(trainer.valid_names)} validation demos"
-                + (f"; resuming at step {trainer.start_step}" if trainer.start_step else ""),
+                + (f"; resuming at step {trainer.start_step}" if trainer.start_step else "")
+                + (f"; no checkpoint in {args.out} to resume: starting at step 0" if trainer.started_fresh else ""),
                 flush=True,
             )
         result = trainer.run()

@@ -114,7 +114,10 @@ class TrainResult:
 
 
 class Trainer:
-    def __init__(self, config: TrainConfig, run_dir: str | Path, resume: bool = False, ctx: DistContext | None = None):
+    def __init__(self, config: TrainConfig, run_dir: str | Path, resume: bool = False, ctx: DistContext | None = None,
+                 start_if_no_checkpoint: bool = False):
+        """resume: continue from the newest checkpoint in run_dir; a run without one is refused (CheckpointError)
+        unless start_if_no_checkpoint (train.py --resume-or-start), which starts at step 0 (`started_fresh`)."""
         self.config = config
         self.run_dir = Path(run_dir)
         self.ckpt_root = self.run_dir / "checkpoints"
@@ -122,11 +125,17 @@ class Trainer:
         if config.threads:
             torch.set_num_threads(config.threads)
         self.resume_from = None
+        self.started_fresh = False  # asked to resume, found no checkpoint, started at step 0
         if resume:
-            try:
-                self.resume_from = resolve_checkpoint_dir(self.run_dir)
-            except CheckpointError:
-                self.resume_from = None  # nothing to resume: start fresh
+            if any(self.ckpt_root.glob("step_*")):
+                self.resume_from = resolve_checkpoint_dir(self.run_dir)  # a damaged checkpoint is an error
+            elif start_if_no_checkpoint:
+                self.started_fresh = True
+            else:
+                raise CheckpointError(
+                    f"{self.run_dir}: nothing to resume: no checkpoint under {self.ckpt_root} "
+                    "(use --resume-or-start to start a new run there when none exists)"
+                )
         elif any(self.ckpt_root.glob("step_*")):
             raise ValueError(
                 f"{self.run_dir} already holds checkpoints: continue it with resume (--resume) or choose another "
