@@ -56,24 +56,53 @@ def _plt():
     return plt
 
 
-def plot_success_vs_nfe(rows: list[dict], path: Path) -> Path:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for method in ("temporal", "cfm", "ddpm"):
+MARKERS = ("o", "s", "^", "D", "v", "P")
+DODGE_DEX = 0.035  # series i of n is drawn at x * 10^(DODGE_DEX (i - (n-1)/2)): tied points stay side by side
+
+
+def dodge_factors(n: int) -> list[float]:
+    """Multiplicative x offsets on a log axis for n series, so that series with equal values (e.g. two methods
+    both at 0 %) do not hide each other; the offset is a few pixels and the ticks stay at the true values."""
+    return [10 ** (DODGE_DEX * (i - (n - 1) / 2)) for i in range(n)]
+
+
+def log_ticks_at(ax, values) -> None:
+    """A log x axis with a labelled tick at every value plotted (1, 2, 4, 10, 100), no other labels."""
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
+
+    ticks = sorted({float(v) for v in values})
+    ax.set_xscale("log")
+    ax.xaxis.set_major_locator(FixedLocator(ticks))
+    ax.set_xticklabels([f"{t:g}" for t in ticks])
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    if ticks:
+        ax.set_xlim(ticks[0] / 1.35, ticks[-1] * 1.35)
+
+
+def draw_success_vs_nfe(ax, rows: list[dict]) -> None:
+    """Success rate with its 95% interval per method against NFE, on `ax` (tied series dodged, every NFE labelled)."""
+    methods = [m for m in ("temporal", "cfm", "ddpm") if any(r["method"] == m for r in rows)]
+    for method, dodge, marker in zip(methods, dodge_factors(len(methods)), MARKERS):
         pts = sorted((r["nfe"], r["success_rate"], r["ci"]) for r in rows if r["method"] == method)
-        if not pts:
-            continue
-        x = [p[0] for p in pts]
+        x = [p[0] * dodge for p in pts]
         y = [100 * p[1] for p in pts]
         err = [[100 * (p[1] - p[2][0]) for p in pts], [100 * (p[2][1] - p[1]) for p in pts]]
-        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=METHOD_LABELS[method])
-    ax.set_xscale("log")
-    ax.set_xlabel("NFE (network evaluations per chunk)")
+        ax.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=METHOD_LABELS[method])
+    log_ticks_at(ax, [r["nfe"] for r in rows])
+    ax.set_xlabel("NFE (network evaluations per chunk; series offset sideways so ties stay visible)")
     ax.set_ylabel("success rate [%] (95% interval)")
     ax.set_ylim(-5, 105)
     ax.grid(alpha=0.3, which="both")
-    ax.legend()
+    if methods:
+        ax.legend()
     ax.set_title("Closed-loop success vs NFE (held-out scenes)")
+
+
+def plot_success_vs_nfe(rows: list[dict], path: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    draw_success_vs_nfe(ax, rows)
     fig.tight_layout()
     _savefig(fig, path)
     return path
@@ -99,12 +128,34 @@ def plot_losses(logs: dict[str, list[dict]], path: Path) -> Path:
             ax.plot(*zip(*va), "o-", ms=3, label="validation (EMA)")
         ax.set_yscale("log")
         ax.set_xlabel("step")
+        ax.set_ylabel("loss (the method's MSE objective, log scale)")
         ax.set_title(f"{METHOD_LABELS.get(method, method)} loss")
         ax.grid(alpha=0.3)
-        ax.legend()
+        if tr or va:
+            ax.legend()
     fig.tight_layout()
     _savefig(fig, path)
     return path
+
+
+def episode_count_note(rows: list[dict], cfg) -> str:
+    """Why the success table's rows ran different numbers of episodes ('' when they all ran the same)."""
+    counts = [r["episodes"] for r in rows]
+    if len(set(counts)) < 2:
+        return ""
+    head = next((r for r in rows if (r["method"], r["nfe"]) == tuple(cfg.headline) and not r["run"].sampler), None)
+    listed = ", ".join(f"{r['name']} {r['episodes']}" for r in rows)
+    why = (f"the headline run ({head['name']}) gets the most, {head['episodes']}, because the target is judged on "
+           "it; the others get fewer" if head is not None and head["episodes"] == max(counts)
+           else "they are sized")
+    text = (f"Episode counts differ per row ({listed}): each run's count is set in the job config "
+            f"(`runs[].episodes`); {why} so that the whole job fits its time budget on {cfg.cores} cores (a "
+            "100-NFE run costs 100 network evaluations per chunk). Compare rows by their 95% intervals, which "
+            "widen as the count shrinks.")
+    if cfg.name == "quick":
+        text += (" In this `--quick` variant one episode per other run only checks that each method, NFE and "
+                 "sampler runs end to end.")
+    return text
 
 
 def _run_rows(job) -> list[dict]:
@@ -225,6 +276,10 @@ def write_report(job, command: str | None = None) -> Path:
             f"{_pct(p.get('carried'))} | {_pct(p.get('aligned'))} | {_pct(p.get('hung'))} | {_fmt(r['tts'], 1)} | "
             f"{r['rejected']}/{r['chunks']} |")
     add("")
+    note = episode_count_note(rows, cfg)
+    if note:
+        add(note)
+        add("")
     replay = _read_json(job.replay_dir / "eval.json") if cfg.replay_episodes else None
     if replay is not None:
         s = replay["summary"]

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from tp_policy_node.pipeline.config import METHOD_LABELS
-from tp_policy_node.pipeline.report import _plt, _savefig
+from tp_policy_node.pipeline.report import MARKERS, _plt, _savefig, dodge_factors, log_ticks_at
 
 
 def _summary(study, stage: str) -> dict | None:
@@ -96,20 +96,30 @@ def sweep(study, experiment: str, key: str, label: str) -> tuple[list[str], dict
     return lines, rows
 
 
-def plot_sweep(rows: dict, path: Path, xlabel: str, log_x: bool = False) -> Path:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for series, r in rows.items():
-        pts = sorted((x, s["success_rate"]) for x, s in r.items() if s)
-        if pts:
-            ax.plot([p[0] for p in pts], [100 * p[1] for p in pts], "o-", label=series)
+def draw_sweep(ax, rows: dict, xlabel: str, log_x: bool = False) -> None:
+    """Success per series against the sweep's x on `ax`; on a log x axis tied series are dodged sideways and
+    every x plotted is a labelled tick. A sweep with no finished evaluation says so instead of an empty legend."""
+    series = [(name, sorted((x, s["success_rate"]) for x, s in r.items() if s)) for name, r in rows.items()]
+    series = [(name, pts) for name, pts in series if pts]
+    dodges = dodge_factors(len(series)) if log_x else [1.0] * len(series)
+    for (name, pts), dodge, marker in zip(series, dodges, MARKERS):
+        ax.plot([p[0] * dodge for p in pts], [100 * p[1] for p in pts], marker=marker, linestyle="-", label=name)
     if log_x:
-        ax.set_xscale("log")
-    ax.set_xlabel(xlabel)
+        log_ticks_at(ax, [p[0] for _, pts in series for p in pts])
+    ax.set_xlabel(xlabel + (" (series offset sideways so ties stay visible)" if log_x and len(series) > 1 else ""))
     ax.set_ylabel("success rate [%]")
     ax.set_ylim(-5, 105)
     ax.grid(alpha=0.3, which="both")
-    ax.legend()
+    if series:
+        ax.legend()
+    else:
+        ax.text(0.5, 0.5, "no finished evaluation yet", transform=ax.transAxes, ha="center", va="center")
+
+
+def plot_sweep(rows: dict, path: Path, xlabel: str, log_x: bool = False) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    draw_sweep(ax, rows, xlabel, log_x)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     _savefig(fig, path)
