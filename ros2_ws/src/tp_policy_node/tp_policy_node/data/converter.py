@@ -158,7 +158,8 @@ class _BagConverter:
             if have not in exp.types:
                 raise self.fail(f"{name} has type {have}, the cell spec expects {' or '.join(exp.types)}", topic)
             if not topics[topic].count:
-                raise self.fail(f"{name}: no messages on the topic" + missing_topic_hint(self.spec, topic, topics), topic)
+                hint = missing_topic_hint(self.spec, topic, topics)
+                raise self.fail(f"{name}: no messages on the topic{hint}", topic)
             tol = exp.gap_tolerance_s
             self.stats[topic] = TopicStats(topic, have, tol)
             if name in ("follower", "leader", "hand"):

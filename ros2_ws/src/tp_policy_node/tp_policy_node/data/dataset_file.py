@@ -26,6 +26,16 @@ from tp_wam_bridge.config_io import default_permissions
 FORMAT_NAME = "tp-dataset"
 FORMAT_VERSION = 1
 _DEMO_RE = re.compile(r"^demo_(\d+)$")
+_ACTION_RANGE_RE = re.compile(r"^actions\[(\d*):(\d*)\]$")
+
+
+def action_range(key: str) -> tuple[int | None, int | None] | None:
+    """(start, stop) of a key naming columns of a demo's `actions` by index range, e.g. 'actions[7:8]' (Python
+    slice syntax, no step); None for an ordinary obs key. Such a key loads like an obs key (`load_demo`)."""
+    m = _ACTION_RANGE_RE.match(key)
+    if m is None:
+        return None
+    return tuple(int(x) if x else None for x in m.groups())
 
 
 class DatasetError(ValueError):
@@ -365,11 +375,11 @@ class DatasetFile:
             raise DatasetError(f"{self.path}: {name} has no obs group")
         available = list(g["obs"].keys())
         wanted = list(keys) if keys is not None else available
-        missing = [k for k in wanted if k not in g["obs"]]
+        missing = [k for k in wanted if k not in g["obs"] and action_range(k) is None]
         if missing:
             raise DatasetError(f"{self.path}: {name} lacks obs keys {missing} (it has {available})")
         try:
-            obs = {k: g["obs"][k][()] for k in wanted}
+            obs = {k: g["obs"][k][()] if k in g["obs"] else self._action_columns(g, name, k) for k in wanted}
         except OSError as exc:
             raise DatasetError(f"{self.path}: {name} is corrupt ({exc})") from None
         lengths = {k: len(v) for k, v in obs.items()}
@@ -378,6 +388,19 @@ class DatasetFile:
         ts = g["timestamps"][()] if "timestamps" in g else None
         prov = json.loads(g.attrs["provenance"]) if "provenance" in g.attrs else {}
         return DemoArrays(name=name, obs=obs, timestamps_s=ts, provenance=prov)
+
+    def _action_columns(self, g, name: str, key: str) -> np.ndarray:
+        """The columns of the demo's `actions` that `key` ('actions[a:b]') names, (T, b - a)."""
+        if "actions" not in g:
+            raise DatasetError(f"{self.path}: {name} has no 'actions' dataset for {key!r}")
+        width = int(np.prod(g["actions"].shape[1:]))
+        start, stop = action_range(key)
+        a = 0 if start is None else start
+        b = width if stop is None else stop
+        if not 0 <= a < b <= width:
+            raise DatasetError(f"{self.path}: {name}: {key!r} names columns {a}..{b - 1} of 'actions', which has "
+                               f"{width} columns (0..{width - 1})")
+        return g["actions"][()].reshape(len(g["actions"]), -1)[:, a:b]
 
     def close(self) -> None:
         if getattr(self, "_h5", None) is not None:

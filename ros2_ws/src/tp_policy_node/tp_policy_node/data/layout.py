@@ -2,7 +2,9 @@
 
 Our dataset files carry a `CellSpec`, from which the layout follows (`DataLayout.from_spec`). A genuine
 Robomimic file carries no spec, so a `RobomimicKeys` config names the obs keys that form the state vector, the
-low-dim keys and the camera keys, and the sizes are read from the file (`DataLayout.from_robomimic`).
+low-dim keys and the camera keys, and the sizes are read from the file (`DataLayout.from_robomimic`). A state
+(or low-dim) key may also name columns of the demo's `actions` by index range, `actions[7:8]`: in many such
+files the commanded gripper lives only in `actions`, while `obs/` holds the measured finger opening.
 `observation_at` and the training windows accept either a CellSpec or a DataLayout.
 """
 
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from tp_policy_node.data.dataset_file import DatasetError, action_range
 from tp_wam_bridge.cell_spec import CellSpec, WindowSpec
 from tp_wam_bridge.config_io import ConfigError, from_dict, to_dict
 
@@ -67,16 +70,27 @@ class DataLayout:
         first = dataset.demo_names[0]
         available = dataset.obs_keys(first)
         wanted = list(keys.state_keys) + list(keys.low_dim_keys) + list(keys.camera_keys)
-        missing = [k for k in wanted if k not in available]
+        missing = [k for k in wanted if k not in available and action_range(k) is None]
         if missing:
-            raise ConfigError("robomimic", f"{dataset.path}: obs keys {missing} not in the file (it has {available})")
-        demo = dataset.load_demo(first, wanted)
+            raise ConfigError("robomimic", f"{dataset.path}: obs keys {missing} not in the file (it has {available}; "
+                                           "columns of the actions are named like 'actions[7:8]')")
+        for k in keys.camera_keys:
+            if action_range(k) is not None:
+                raise ConfigError("robomimic.camera_keys", f"{k!r} names action columns, not an image stream")
+        try:
+            demo = dataset.load_demo(first, wanted)
+        except DatasetError as exc:
+            raise ConfigError("robomimic", str(exc)) from None
 
         def names(key_list):
             out = []
             for k in key_list:
                 width = int(demo.obs[k].reshape(len(demo), -1).shape[1])
-                out += [f"{k}.{i}" for i in range(width)]
+                rng = action_range(k)
+                if rng is not None:
+                    out += [f"actions.{(rng[0] or 0) + i}" for i in range(width)]
+                else:
+                    out += [f"{k}.{i}" for i in range(width)]
             return tuple(out)
 
         cams = []
@@ -130,7 +144,9 @@ class RobomimicKeys:
     """Which obs keys of a Robomimic file form the state, the low-dim conditioning and the cameras.
 
     Temporal Policy needs state and action in one representation, e.g. state_keys = [robot0_joint_pos,
-    robot0_gripper_qpos]; camera keys like agentview_image, robot0_eye_in_hand_image.
+    robot0_gripper_qpos]; camera keys like agentview_image, robot0_eye_in_hand_image. A state or low-dim key
+    'actions[a:b]' takes columns a..b-1 of the demo's `actions` (e.g. state_keys = [robot0_joint_pos,
+    'actions[7:8]'] where the commanded gripper is action column 7), without copying the file.
     """
 
     state_keys: tuple[str, ...] = ()

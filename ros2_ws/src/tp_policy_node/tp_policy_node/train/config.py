@@ -8,6 +8,7 @@ policy: {method: {name: temporal, eps: 1.0}}
 steps: 1500
 ```
 For a genuine Robomimic file add `data.robomimic: {state_keys: [...], low_dim_keys: [...], camera_keys: [...]}`.
+A state key `actions[a:b]` takes columns a..b-1 of the demos' `actions` (e.g. the commanded gripper).
 """
 
 from __future__ import annotations
