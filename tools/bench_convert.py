@@ -84,10 +84,14 @@ def make_bag(path: Path, duration: float, seed: int) -> Path:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--bags", type=int, default=4)
-    p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--memory-durations", type=float, nargs="*", default=[30.0, 120.0])
+    p.add_argument("--bags", type=int, default=4, help="synthetic bags converted in each throughput row (default 4)")
+    p.add_argument("--duration", type=float, default=60.0,
+                   help="recorded length of each throughput bag [s] (default 60)")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2],
+                   help="worker process counts, one throughput row each (default 1 2)")
+    p.add_argument("--memory-durations", type=float, nargs="*", default=[30.0, 120.0],
+                   help="bag lengths [s] of the peak-memory rows, one bag each with one worker; equal peaks "
+                        "show bounded memory (default 30 120; none: no memory rows)")
     p.add_argument("--image-compression", nargs="+", default=["lzf", "none"], choices=["lzf", "gzip", "none"],
                    help="dataset image compression(s) to measure (the format's default is lzf)")
     p.add_argument("--keep", help="folder for the generated bags (reused when present); default: a temp folder")

@@ -203,9 +203,10 @@ def compile_row(policy: Policy, stream, reps: int) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="paper", choices=["cpu", "paper", "dp"])
-    p.add_argument("--reps", type=int, default=15, help="timed ticks per row (DDPM-100: a third of it)")
-    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--preset", default="paper", choices=["cpu", "paper", "dp"],
+                   help="network size to time (train presets: cpu, paper, dp; default paper)")
+    p.add_argument("--reps", type=int, default=15, help="timed ticks per row (DDPM-100: a third of it; default 15)")
+    p.add_argument("--warmup", type=int, default=3, help="untimed ticks before each row's timed ones (default 3)")
     p.add_argument("--threads", type=int, help="torch / ONNX Runtime intra-op threads (default: torch's)")
     p.add_argument("--quick", action="store_true", help="5 timed ticks per row")
     p.add_argument("--compile", action="store_true", help="also time torch.compile of the U-Net body")

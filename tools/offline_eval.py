@@ -77,11 +77,14 @@ def main(argv=None) -> int:
                    "comma-separated demo names")
     p.add_argument("--stride", type=int, default=5, help="evaluate every n-th sample tick")
     p.add_argument("--max-ticks", type=int, help="stop after this many ticks")
-    p.add_argument("--nfe", type=int)
-    p.add_argument("--sampler")
-    p.add_argument("--noise-scale", type=float)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--nfe", type=int, help="network evaluations per chunk (default: the checkpoint's inference "
+                   "config, else the method's: 10 for temporal / cfm, 100 for ddpm)")
+    p.add_argument("--sampler", help="temporal: ode | sde | heun; cfm: ode | heun; ddpm: ddpm | ddim (default: the "
+                   "checkpoint's)")
+    p.add_argument("--noise-scale", type=float, help="temporal sde only: g = noise_scale * gamma (default: the "
+                   "checkpoint's, else 1)")
+    p.add_argument("--seed", type=int, default=0, help="sampling noise seed; the n-th evaluated tick uses seed + n (default 0)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu | cuda | cuda:N (default cpu)")
     p.add_argument("--no-fk", action="store_true", help="skip end-effector metrics")
     args = p.parse_args(argv)
     if not args.ckpt:

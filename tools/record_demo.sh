@@ -5,8 +5,13 @@
 # zstd_fast). SPEC is a cell spec YAML or a built-in name (default: cell_real). Stop with Ctrl-C; then check it
 # with tools/inspect_bag.py NAME --spec SPEC and convert it with tools/convert_bags.py.
 set -euo pipefail
-if [[ $# -lt 1 || "$1" == -h || "$1" == --help ]]; then
-    sed -n '2,6p' "$0" | sed 's/^# \{0,1\}//'
+usage() { sed -n '2,6p' "$0" | sed 's/^# \{0,1\}//'; }
+if [[ $# -ge 1 && ( "$1" == -h || "$1" == --help ) ]]; then
+    usage
+    exit 0
+fi
+if [[ $# -lt 1 ]]; then
+    usage >&2
     exit 2
 fi
 dry_run=0
