@@ -1,9 +1,12 @@
 """What a recorded bag holds, measured, and whether it satisfies a cell spec (tools/inspect_bag.py, the converter).
 
 Per topic: message type, count, measured rate, stamp span, the longest interval and the intervals longer than
-the spec's tolerance for that stream, duplicated and backwards stamps, and the transport delay (log time minus
-header stamp). Measured on header stamps where the message has a header, on log times otherwise.
-The spec check names each problem with the topic and time, the way the converter will meet it.
+the spec's tolerance for that stream, duplicated and backwards stamps, NaN / Inf values per joint (every
+JointState and HandCommand is decoded, in batches; images are not), and the transport delay (log time minus
+header stamp). Measured on header stamps where the message has a header, on log times otherwise; intervals run
+between the messages a conversion keeps (`TopicStats`), so the inspector's and the converter's gap counts agree.
+The spec check names each problem with the topic and time, the way the converter will meet it: errors for what
+it refuses, warnings for what it repairs (drops, splits), saying what it will do under `ConversionPolicies`.
 """
 
 from __future__ import annotations
