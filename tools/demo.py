@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The main job on the simulated cell: demos -> bags -> dataset -> TP, CFM, DDPM -> closed-loop evaluation -> report.
 
-    python tools/demo.py                       # the full main job into runs/demo/ (about 20 min on 2 cores)
-    python tools/demo.py --quick --out runs/quick     # CI variant (under 3 min): checks the pipeline, not success
+    python tools/demo.py                       # the full main job into runs/demo/ (about 17 min on 2 cores)
+    python tools/demo.py --quick --out runs/quick     # CI variant (about 1 min): checks the pipeline, not success
     python tools/demo.py --config my.yaml      # MainJobConfig YAML: only what differs from the full job
     python tools/demo.py --plan                # print the stages that would run, run nothing
 

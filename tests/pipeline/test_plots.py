@@ -63,7 +63,7 @@ def test_loss_curves_name_the_y_axis(tmp_path, monkeypatch):
     logs = {m: [{"step": "1", "loss": "1.0", "val_loss": ""}, {"step": "2", "loss": "0.5", "val_loss": "0.6"}]
             for m in ("temporal", "cfm")}
     assert plot_losses(logs, tmp_path / "loss.png").is_file()
-    assert seen["ylabels"] == ["loss (the method's MSE objective, log scale)"] * 2
+    assert seen["ylabels"] == ["loss (MSE, log scale)"] * 2
 
 
 def test_an_unrun_study_plots_without_legend_warnings(tmp_path):

@@ -128,7 +128,7 @@ def plot_losses(logs: dict[str, list[dict]], path: Path) -> Path:
             ax.plot(*zip(*va), "o-", ms=3, label="validation (EMA)")
         ax.set_yscale("log")
         ax.set_xlabel("step")
-        ax.set_ylabel("loss (the method's MSE objective, log scale)")
+        ax.set_ylabel("loss (MSE, log scale)")
         ax.set_title(f"{METHOD_LABELS.get(method, method)} loss")
         ax.grid(alpha=0.3)
         if tr or va:
