@@ -407,7 +407,7 @@ def inspect_bag(path, spec: CellSpec | None = None, salvage: bool = True,
                 first_msgs[m.topic] = bytes(m.data)
             s, lg = pending[m.topic]
             if m.topic in trackers:
-                s.append(m.data)
+                s.append(bytes(m.data))  # a copy: a view would keep the whole decompressed chunk (images) alive
             else:
                 stamp = header_stamp_s(m.data)
                 if stamp is None or not _has_header(m.msgtype):
