@@ -83,7 +83,8 @@ def main(argv=None) -> int:
                    "checkpoint's)")
     p.add_argument("--noise-scale", type=float, help="temporal sde only: g = noise_scale * gamma (default: the "
                    "checkpoint's, else 1)")
-    p.add_argument("--seed", type=int, default=0, help="sampling noise seed; the n-th evaluated tick uses seed + n (default 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="sampling noise seed; the n-th evaluated tick uses seed + n (default 0)")
     p.add_argument("--device", default="cpu", help="torch device: cpu | cuda | cuda:N (default cpu)")
     p.add_argument("--no-fk", action="store_true", help="skip end-effector metrics")
     args = p.parse_args(argv)
