@@ -171,3 +171,20 @@ def test_unknown_builtin_spec_name_lists_the_builtin_specs(make_bag, tmp_path):
     assert "unknown built-in cell spec 'cell_reel'" in proc.stderr and "cell_sim, cell_real" in proc.stderr
     with pytest.raises(ConfigError, match="cannot read file"):
         load_cell_spec(tmp_path / "missing.yaml")  # a path stays a path
+
+
+def test_inf_in_a_field_the_spec_does_not_read_is_reported_and_kept(make_bag, tmp_path, sim_spec):
+    def inf_effort(topic, i, t, msg):
+        if topic == FOLLOWER and 600 <= i < 605:
+            e = np.array(msg.effort, dtype=np.float64)
+            e[2] = np.inf
+            return replace_fields(msg, effort=e)
+        return msg
+
+    bag = make_bag("inf_effort", edit=inf_effort, duration_s=2.0)
+    ins = inspect_bag(bag, sim_spec)
+    (w,) = [w for w in ins.warnings if "NaN/Inf" in w]
+    assert "NaN/Inf in wam_j3.effort: 5 message(s)" in w and "conversion keeps these messages" in w
+    assert ins.ok and ins.topics[FOLLOWER].gaps == 0 and ins.topics[FOLLOWER].invalid == 0
+    rep = _one(convert_bags([bag], sim_spec, tmp_path / "ds.hdf5", progress=False))
+    assert rep["status"] == "converted" and not rep["rejected"]  # the converter agrees: nothing dropped

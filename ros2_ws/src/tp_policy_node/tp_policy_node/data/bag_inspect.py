@@ -441,7 +441,7 @@ def inspect_bag(path, spec: CellSpec | None = None, salvage: bool = True,
             tracker = trackers.get(topic)
             if tracker is not None and tracker.error:
                 errors.append(f"{where}: {tracker.error}")
-            _check_values(where, st, exp, pol, errors, warnings)
+            _check_values(where, st, exp, tracker.read if tracker is not None else (), pol, errors, warnings)
             if topic in first_msgs:
                 _check_content(where, first_msgs[topic], st, exp, spec, store, errors, warnings)
         for topic, st in stats.items():
@@ -492,13 +492,17 @@ def _check_stream(where, st: TopicStats, exp: ExpectedTopic, pol: ConversionPoli
         warnings.append(text + (f"; {_split_or_drop(pol)}" if exp.required else ""))
 
 
-def _check_values(where, st: TopicStats, exp: ExpectedTopic, pol: ConversionPolicies, errors, warnings) -> None:
+def _check_values(where, st: TopicStats, exp: ExpectedTopic, read: tuple[str, ...], pol: ConversionPolicies, errors,
+                  warnings) -> None:
     for col, nf in st.non_finite.items():
         if not nf.count:
             continue
         text = f"{where}: NaN/Inf in {col}: {nf.describe()}"
-        if not (exp.required and st.invalid):
-            warnings.append(text + ("" if exp.required else " (the cell spec does not read this topic)"))
+        field_ = col.rsplit(".", 1)[1] if "." in col else ("velocity" if st.msgtype == HAND_COMMAND else "position")
+        if not exp.required:
+            warnings.append(text + " (the cell spec does not read this topic)")
+        elif field_ not in read:
+            warnings.append(text + f" (the cell spec does not read the {field_}: conversion keeps these messages)")
         elif pol.non_finite_joints == "fail":
             errors.append(text + "; conversion fails the bag (non_finite_joints: fail; set non_finite_joints: drop "
                                  "to drop these messages)")
