@@ -29,7 +29,7 @@ def ramp_chunk(stamp_s, q_at_stamp, velocity=VEL, horizon=16, ffi=2, execute=8, 
 @pytest.fixture()
 def executor(models):
     f, _ = models
-    return ChunkExecutor(ExecutorConfig(), FOLLOWER_JOINTS, f.lower_rad, f.upper_rad, 0.002, 2.0)
+    return ChunkExecutor(ExecutorConfig(), FOLLOWER_JOINTS, f.lower_rad, f.upper_rad, 0.002, 2.0, f)
 
 
 def play(ex, t0, q0, duration_s, period=0.002):

@@ -109,7 +109,7 @@ class BridgeCore:
                                        push_model_compensation=arb.push_model_compensation,
                                        push_accel_filter_s=arb.push_accel_filter_s)
         self.executor = ChunkExecutor(config.executor, spec.follower.joints, self.lower, self.upper,
-                                      self.period_s, self.hand_max_velocity_rad_s)
+                                      self.period_s, self.hand_max_velocity_rad_s, follower_model)
         self.takeover = TakeoverEstimator(arb.takeover_tau_max_nm, arb.takeover_authority, arb.push_filter_s,
                                           self.period_s, arb.authority_normalized, arb.push_deadband_nm)
         self.arbitrator = Arbitrator(Mode[arb.initial_mode], arb.auto_resume_teleop)
@@ -310,7 +310,7 @@ class BridgeCore:
                 pol = self._policy_first
                 self._policy_first = None
             else:
-                pol = self.executor.step(t, fol.q_rad, fol.dq_rad_s)
+                pol = self.executor.step(t, fol.q_rad, fol.dq_rad_s, integrate=self._integrate_mask())
             executor_s += time.perf_counter() - tx
             tc = time.perf_counter()
             ref = self._share_with_operator(t, pol, lead, fol)
@@ -368,6 +368,21 @@ class BridgeCore:
         if last is not None:
             self._ramp_from = (last.kp.copy(), last.kd.copy(), self._caps[change.previous])
             self._ramp_t0 = t
+
+    def _integrate_mask(self) -> np.ndarray | bool:
+        """Where the executor's integral may move this cycle: not while the gains still ramp in after a mode
+        change, and not on a joint the operator shares (J1-J4 at an authority below full, as
+        `_share_with_operator` counts it): the policy must not wind up against the operator's hand."""
+        if self._ramp_from is not None:
+            return False
+        if not (self.leader_link.linked and self._leader_engaged):
+            return True
+        a = self.takeover.authority
+        if a.min() > 1.0 - 1e-3:
+            return True
+        mask = np.ones(7, dtype=bool)
+        mask[ARM] = a > 1.0 - 1e-3
+        return mask
 
     def _share_with_operator(self, t: float, pol: JointReference, lead: ArmState, fol: ArmState) -> JointReference:
         """Lab authority law: J1-J4 get a of the policy's PD torque and 1 - a of the teleop coupling's."""

@@ -100,10 +100,37 @@ class ExecutorConfig:
     limit_tolerance_rad: float = 0.05  # a target beyond a joint limit by more is refused; less is clamped
     limit_margin_rad: float = 0.01  # setpoints are kept this far inside the joint limits
     min_future_rows: int = 1  # rows that must still lie in the future when the chunk arrives
+    # Precise tracking at the soft gains (executor.py, "The tracking law"): feed-forward torques and a bounded
+    # integral, all inside the torque clamp and scaled by the authority like the PD torque.
+    # Integral on the stream's position error [N m/(rad s)]; 0 turns it off. Ours: ki/kp = 2 /s on every joint
+    # (Routh bound of the soft PD on the arm's inertia: ki < kp kd / M, about 4-5 kp on J1-J4).
+    ki: Vec7 = (280.0, 280.0, 240.0, 240.0, 10.0, 10.0, 10.0)
+    # |integral torque| bound: the arm's Coulomb friction plus a held mug's weight on J2/J4, well inside the cap.
+    integral_limit_nm: Vec7 = (2.0, 3.0, 1.5, 2.0, 0.3, 0.3, 0.15)
+    # It grows only while the error is below this, per joint (a push that holds the arm further off stops it;
+    # it may still unwind). The wrist's kp is 5: its band is wider for the same torque.
+    integral_band_rad: Vec7 = (0.03, 0.03, 0.03, 0.03, 0.08, 0.08, 0.08)
+    # Friction feed-forward tau_c tanh(dq_ref / band) + b dq_ref: the simulated cell's joint friction
+    # (sim/config.py ArmSimConfig); on the cell put the identified values here (zeros turn it off).
+    friction_coulomb_nm: Vec7 = (1.0, 1.0, 0.5, 0.5, 0.1, 0.1, 0.05)
+    friction_viscous_nm_s: Vec7 = (1.5, 1.5, 0.8, 0.8, 0.15, 0.15, 0.05)
+    friction_velocity_band_rad_s: float = 0.02
+    # Inertia feed-forward M(q) ddq_ref + C(q, dq_ref) dq_ref from the follower model (gravity is the backend's).
+    inertia_feedforward: bool = True
 
     def validate(self) -> None:
         for key in ("kp", "kd", "torque_cap_nm", "max_velocity_rad_s", "max_acceleration_rad_s2", "max_jerk_rad_s3"):
             _positive(getattr(self, key), key)
+        for key in ("ki", "integral_limit_nm", "friction_coulomb_nm", "friction_viscous_nm_s"):
+            for i, v in enumerate(getattr(self, key)):
+                if not (math.isfinite(v) and v >= 0):
+                    raise ConfigError(f"{key}[{i}]", f"must be >= 0 and finite, got {v}")
+        for i, (lim, cap) in enumerate(zip(self.integral_limit_nm, self.torque_cap_nm)):
+            if lim > cap:
+                raise ConfigError(f"integral_limit_nm[{i}]", f"{lim} N m exceeds the torque cap {cap} N m")
+        _positive(self.integral_band_rad, "integral_band_rad")
+        if not (math.isfinite(self.friction_velocity_band_rad_s) and self.friction_velocity_band_rad_s > 0):
+            raise ConfigError("friction_velocity_band_rad_s", f"must be > 0, got {self.friction_velocity_band_rad_s}")
         for key in ("max_deviation_rad", "chunk_timeout_s", "future_tolerance_s"):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) > 0):
                 raise ConfigError(key, f"must be > 0, got {getattr(self, key)}")

@@ -11,6 +11,19 @@ Every setpoint is clamped (in this order) to the torque cap at the measured stat
 the measured position and to the joint limits (minus a margin); a clamp is fed back into the stream. Past the
 last row the stream settles on it.
 
+The tracking law (`tracking_torque`): the soft PD at the lab's policy gains around the stream's setpoint, plus a
+feed-forward torque that makes the setpoint what the arm does rather than where it lags behind: friction
+(Coulomb, smoothed through the reference velocity, and viscous), the inertia of the reference motion
+(M(q) ddq_ref + C(q, dq_ref) dq_ref of the follower model; gravity compensation is the backend's) and a bounded
+integral of the position error for what no model holds (static friction, a grasped object's weight). The
+stiffness an operator or an obstacle feels is still kp: the feed-forward does not depend on the measured error
+and the integral is bounded and frozen (`_integrate`) whenever the arm does not follow for a reason the policy
+should not fight: it stops on a clamped setpoint (torque cap, deviation clip, joint-limit margin) and where the
+operator shares the arm (the bridge passes `integrate=False` per joint), and may only unwind toward zero while
+the measured position is outside the limit margin or the error beyond `integral_band_rad` (something holds
+the arm). It is reset on activate / deactivate (every mode change:
+takeover, HOLD, ESTOP) and on every rejected chunk.
+
 Validation (`check_structure` without a clock, `check_timing` with one) rejects, with a reason that names the
 problem: wrong or reordered arm columns, unknown columns, shapes that do not add up, non-finite values,
 targets beyond the joint limits by more than a tolerance (smaller excursions are clamped), chunks older than
@@ -24,6 +37,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from tp_wam_bridge.cell_spec import HAND_COMMAND_COLUMNS
 from tp_wam_bridge.control.config import ExecutorConfig
@@ -87,7 +101,8 @@ class _Counters:
 
 class ChunkExecutor:
     def __init__(self, config: ExecutorConfig, joint_names, lower_rad, upper_rad, period_s: float,
-                 hand_max_velocity_rad_s: float):
+                 hand_max_velocity_rad_s: float, model=None):
+        """model: the follower's ArmModel, for the inertia feed-forward (needed when config.inertia_feedforward)."""
         self.config = config
         self.joint_names = tuple(joint_names)
         self.n = len(self.joint_names)
@@ -98,6 +113,21 @@ class ChunkExecutor:
         self.kp = np.asarray(config.kp, dtype=np.float64)
         self.kd = np.asarray(config.kd, dtype=np.float64)
         self.cap = np.asarray(config.torque_cap_nm, dtype=np.float64)
+        self.ki = np.asarray(config.ki, dtype=np.float64)
+        self.integral_limit = np.asarray(config.integral_limit_nm, dtype=np.float64)
+        self.coulomb = np.asarray(config.friction_coulomb_nm, dtype=np.float64)
+        self.viscous = np.asarray(config.friction_viscous_nm_s, dtype=np.float64)
+        self._band = np.asarray(config.integral_band_rad, dtype=np.float64)
+        self._inside_lo = self.lower + config.limit_margin_rad
+        self._inside_hi = self.upper - config.limit_margin_rad
+        self._inertia = None
+        if config.inertia_feedforward:
+            if model is None:
+                raise ValueError("executor.inertia_feedforward needs the follower model (ChunkExecutor(model=...))")
+            self._inertia = _InertiaTorque(model)
+        self.integral_nm = np.zeros(self.n)  # the integral torque (replaced, never modified in place)
+        self._integral_resets = 0
+        self._seen_rejections = 0
         self.stream = JerkLimitedStream(self.n, period_s, config.max_velocity_rad_s, config.max_acceleration_rad_s2,
                                         config.max_jerk_rad_s3)
         self.current: PreparedChunk | None = None
@@ -186,6 +216,7 @@ class ChunkExecutor:
                                                 f"({cur.chunk.stamp_s:.3f}, sequence {cur.chunk.sequence})")
 
     def reject(self, exc: ChunkRejected) -> None:
+        """Count a rejection; the integral is dropped at the next step (this may run on another thread)."""
         cnt = self.counters
         cnt.rejected += 1
         cnt.rejected_by_kind[exc.kind] = cnt.rejected_by_kind.get(exc.kind, 0) + 1
@@ -214,31 +245,74 @@ class ChunkExecutor:
         self.active = True
         self._target_row = -1
         self._last_t = t_s
+        self.reset_integral()
         return reference(np.asarray(q_rad, dtype=np.float64).copy(), sp.dq_rad_s, self.kp, self.kd)
 
     def deactivate(self) -> None:
         self.active = False
         self._target_row = -1
+        self.reset_integral()
 
-    def step(self, t_s: float, q_rad: np.ndarray, dq_rad_s: np.ndarray) -> JointReference:
-        """The setpoint for the cycle that starts at t_s (activate() first)."""
+    def reset_integral(self) -> None:
+        self.integral_nm = np.zeros(self.n)
+        self._integral_resets += 1
+
+    def step(self, t_s: float, q_rad: np.ndarray, dq_rad_s: np.ndarray,
+             integrate: bool | np.ndarray = True) -> JointReference:
+        """The setpoint for the cycle that starts at t_s (activate() first).
+
+        integrate: False (or False per joint) freezes the integral this cycle (the bridge: on the joints the
+        operator shares, and while the gains ramp in after a mode change).
+        """
         if not self.active:
             raise RuntimeError("ChunkExecutor.step() before activate()")
+        rejected = self.counters.rejected
+        if rejected != self._seen_rejections:
+            self._seen_rejections = rejected
+            self.reset_integral()
         if self.current is None:
             self.stream.brake()
         else:
             self._aim(t_s)
         sp = self.stream.step()
         self._last_t = t_s
-        ref = reference(sp.q_rad, sp.dq_rad_s, self.kp, self.kd)
+        tau_ff = self.tracking_torque(q_rad, sp.dq_rad_s, sp.ddq_rad_s2)
+        ref = reference(sp.q_rad, sp.dq_rad_s, self.kp, self.kd, tau_ff)
         ref, torque_clamped = clamp_for_torque(ref, q_rad, dq_rad_s, self.cap)
         q = clamp_deviation(ref.q_rad, q_rad, self.config.max_deviation_rad)
         q = clamp_to_limits(q, self.lower, self.upper, self.config.limit_margin_rad)
-        if np.any(q != sp.q_rad):
+        followed = q == sp.q_rad
+        if not followed.all():
             self._clamp_cycles += 1
             self.stream.correct(q)
             self._target_row = -1  # re-plan from the corrected state next cycle
+        if self.current is not None and np.any(integrate):
+            self._integrate(sp.q_rad - q_rad, q_rad, followed & integrate)
         return ref.with_q(q)
+
+    def tracking_torque(self, q_rad: np.ndarray, dq_ref_rad_s: np.ndarray, ddq_ref_rad_s2: np.ndarray) -> np.ndarray:
+        """The feed-forward of the tracking law [N m]: friction + inertia of the reference motion + the integral,
+        within +-cap (so the clamps keep their meaning)."""
+        tau = self.coulomb * np.tanh(dq_ref_rad_s * (1.0 / self.config.friction_velocity_band_rad_s))
+        tau += self.viscous * dq_ref_rad_s
+        if self._inertia is not None:
+            tau += self._inertia(q_rad, dq_ref_rad_s, ddq_ref_rad_s2)
+        tau += self.integral_nm
+        return clip(tau, -self.cap, self.cap)
+
+    def _integrate(self, error_rad: np.ndarray, q_rad: np.ndarray, allowed: np.ndarray) -> None:
+        """Conditional integration (anti-windup), per joint: it grows only where the setpoint went out unclamped,
+        the arm is inside the limit margin and the error within the band; elsewhere it may only unwind (move
+        toward zero, not past it). `allowed` False (clamped, or frozen by the caller) stops it altogether."""
+        step = self.ki * error_rad * self.period_s
+        grow = allowed & (np.abs(error_rad) < self._band)
+        grow &= (q_rad >= self._inside_lo) & (q_rad <= self._inside_hi)
+        i = self.integral_nm
+        unwind = allowed & ~grow & (step * i < 0.0)
+        if grow.any() or unwind.any():
+            new = clip(i + np.where(grow | unwind, step, 0.0), -self.integral_limit, self.integral_limit)
+            # An unwinding joint stops at zero rather than winding up the other way.
+            self.integral_nm = np.where(unwind & (new * i < 0.0), 0.0, new)
 
     def _aim(self, t_s: float) -> None:
         p = self.current
@@ -288,3 +362,15 @@ def _tangents(rows: np.ndarray, times: np.ndarray) -> np.ndarray:
     tan[0] = (rows[1] - rows[0]) / (times[1] - times[0])
     tan[-1] = (rows[-1] - rows[-2]) / (times[-1] - times[-2])
     return tan
+
+
+class _InertiaTorque:
+    """M(q) ddq + C(q, dq) dq of an arm model (pinocchio RNEA on a gravity-free copy of the model)."""
+
+    def __init__(self, arm_model):
+        self._model = arm_model.model.copy()
+        self._model.gravity.linear = np.zeros(3)
+        self._data = self._model.createData()
+
+    def __call__(self, q_rad, dq_rad_s, ddq_rad_s2) -> np.ndarray:
+        return np.array(pin.rnea(self._model, self._data, q_rad, dq_rad_s, ddq_rad_s2))

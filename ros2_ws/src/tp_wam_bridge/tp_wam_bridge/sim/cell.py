@@ -86,8 +86,11 @@ class SimCell:
         return CellState(t_s=t, follower=self.follower.state(t), leader=self.leader.state(t),
                          hand=self.hand.state(t))
 
-    def step(self, command: CellCommand, leader_external_tau_nm: np.ndarray | None = None) -> None:
+    def step(self, command: CellCommand, leader_external_tau_nm: np.ndarray | None = None,
+             follower_external_tau_nm: np.ndarray | None = None) -> None:
         """Apply one control cycle of commands and advance the cell by `dt_s`.
+
+        The external torques are what a person (or an obstacle) applies on each arm's joints [N m].
 
         A non-finite torque or target raises `SimFault` (and every later step raises it again): the sim stops
         instead of propagating NaNs. Targets outside the joint limits are clamped.
@@ -97,7 +100,7 @@ class SimCell:
         try:
             if command.hand is not None:
                 self.hand.set_command(command.hand)
-            self.follower.step(command.follower, self.dt_s)
+            self.follower.step(command.follower, self.dt_s, follower_external_tau_nm)
             self.leader.step(command.leader, self.dt_s, leader_external_tau_nm)
         except SimFault as exc:
             self.fault = str(exc)

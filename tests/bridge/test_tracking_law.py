@@ -1,0 +1,218 @@
+"""The executor's tracking law on the simulated cell: precise at the soft gains, and still safe.
+
+Precise: friction + inertia feed-forward and the bounded integral track a moving chunk far closer than the plain
+PD at the same gains, and remove its static error. Safe: the integral never winds up while something holds the
+arm (a push on the follower, the arm pressed against a joint limit, the operator sharing the arm through the
+leader), it is dropped at every mode change and every rejected chunk, and every command stays within the torque
+cap and the per-sample deviation clip.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tp_wam_bridge.config_io import ConfigError, from_dict
+from tp_wam_bridge.control.config import BridgeConfig, ExecutorConfig
+from tp_wam_bridge.model.wam import FOLLOWER_JOINTS
+from tp_wam_bridge.modes import Mode
+from tp_wam_bridge.msgs.convert import ChunkData
+from tp_wam_bridge.sim.cell import SimCell
+from tp_wam_bridge.sim.config import SimCellConfig
+
+READY_Q = np.array([0.0, 0.75, 0.0, 1.95, 0.0, 0.44, 0.0])
+SHIPPED = BridgeConfig()
+PD_ONLY = dataclasses.replace(  # today's law before issue 14: the PD alone at the same gains
+    SHIPPED.executor, ki=(0.0,) * 7, friction_coulomb_nm=(0.0,) * 7, friction_viscous_nm_s=(0.0,) * 7,
+    inertia_feedforward=False)
+
+
+def policy_config(executor: ExecutorConfig = SHIPPED.executor) -> BridgeConfig:
+    return dataclasses.replace(SHIPPED, executor=executor,
+                               arbitration=dataclasses.replace(SHIPPED.arbitration, initial_mode="POLICY"))
+
+
+def chunk_of(target, stamp_s: float, sequence: int) -> ChunkData:
+    """The chunk a perfect policy sends at stamp_s: rows on target(t) at their own times (16 rows, 8 executed)."""
+    times = stamp_s + (np.arange(16) - 2 + 1) * 0.1
+    return ChunkData(stamp_s, FOLLOWER_JOINTS, np.array([target(t) for t in times]), 0.1, 2, 8, sequence, 0.02)
+
+
+def smooth_motion(t_s: float) -> np.ndarray:
+    """Every joint out and back once over 4 s (from t = 0.5 s), then at rest."""
+    amplitude = np.array([0.3, 0.25, 0.3, 0.3, 0.5, 0.5, 0.6])
+    s = np.clip((t_s - 0.5) / 4.0, 0.0, 1.0)
+    return READY_Q + amplitude * 0.5 * (1.0 - np.cos(2.0 * np.pi * s))
+
+
+class Run:
+    """The bridge core on the simulated cell, stepped by hand: chunks at 10 Hz (20 ms latency) and pushes."""
+
+    def __init__(self, make_core, sim_spec, executor: ExecutorConfig = SHIPPED.executor, seed: int = 0):
+        self.cell = SimCell(SimCellConfig(), sim_spec, seed=seed)
+        self.core = make_core(policy_config(executor))
+        self.records: list[dict] = []
+        self._pending: list[tuple[float, ChunkData]] = []
+        self._sequence = 0
+        self._next_chunk_s = self.cell.t_s
+
+    def run(self, duration_s: float, target=lambda t: READY_Q, follower_push=None, leader_push=None,
+            chunks: bool = True) -> None:
+        for _ in range(int(round(duration_s / self.cell.dt_s))):
+            t = self.cell.t_s
+            if chunks and t >= self._next_chunk_s - 1e-9:
+                self._pending.append((t + 0.02, chunk_of(target, t, self._sequence)))
+                self._sequence += 1
+                self._next_chunk_s += 0.1
+            for item in [p for p in self._pending if p[0] <= t + 1e-9]:
+                self._pending.remove(item)
+                self.core.on_chunk(item[1])
+            state = self.cell.state()
+            cmd = self.core.control(state)
+            fp = None if follower_push is None else follower_push(t)
+            lp = None if leader_push is None else leader_push(t)
+            self.records.append({"t": t, "q": state.follower.q_rad, "dq": state.follower.dq_rad_s,
+                                 "cmd": cmd.follower, "target": target(t), "mode": self.core.mode,
+                                 "integral": self.core.executor.integral_nm, "authority": self.core.takeover.authority.copy()})
+            self.cell.step(cmd, leader_external_tau_nm=lp, follower_external_tau_nm=fp)
+
+    def arrays(self, key: str, since_s: float = -np.inf, until_s: float = np.inf) -> np.ndarray:
+        return np.array([r[key] for r in self.records if since_s <= r["t"] < until_s])
+
+
+def assert_commands_within_the_clamps(run: Run, since_s: float = -np.inf) -> None:
+    """Every POLICY command: the PD + feed-forward torque at the measured state within the cap, q_ref within the
+    per-sample deviation clip of the measured position."""
+    cap = np.asarray(SHIPPED.executor.torque_cap_nm)
+    for r in run.records:
+        if r["t"] < since_s or r["mode"] != Mode.POLICY:
+            continue
+        c = r["cmd"]
+        tau = c.tau_nm + c.kp * (c.q_ref_rad - r["q"]) + c.kd * (c.dq_ref_rad_s - r["dq"])
+        assert np.all(np.abs(tau) <= cap + 1e-9), (r["t"], tau)
+        assert np.all(np.abs(c.q_ref_rad - r["q"]) <= SHIPPED.executor.max_deviation_rad + 1e-9), r["t"]
+
+
+def test_the_shipped_law_tracks_a_moving_chunk_far_closer_than_the_pd(make_core, sim_spec):
+    errors = {}
+    for name, law in (("pd", PD_ONLY), ("shipped", SHIPPED.executor)):
+        run = Run(make_core, sim_spec, law)
+        run.run(6.0, smooth_motion)
+        assert all(m == Mode.POLICY for m in run.arrays("mode", 0.3))
+        err = np.abs(run.arrays("q", 0.6) - run.arrays("target", 0.6))
+        errors[name] = (np.sqrt(np.mean(err[: int(4.0 / 0.002)] ** 2, axis=0)), err[-1])
+        if name == "shipped":
+            assert_commands_within_the_clamps(run)
+    (rms_pd, end_pd), (rms_new, end_new) = errors["pd"], errors["shipped"]
+    # While moving: a third of the PD's error or better on every joint.
+    assert np.all(rms_new < 0.35 * rms_pd), (rms_new, rms_pd)
+    # At rest, 1.5 s after the motion: the PD keeps its friction error (wrist: Coulomb / kp = 0.1 / 5 rad at
+    # most), the integral removes it.
+    assert np.max(end_pd) > 0.005
+    assert np.all(end_new < 2e-3), end_new
+
+
+@pytest.mark.parametrize("joint, push_nm, pressed_to_limit", [
+    (0, 4.0, False),  # J1 held off by a push the PD alone resists (cap 8 N m)
+    (5, 0.5, False),  # J6 (wrist, kp 5) held off by a push within its 0.9 N m cap
+    (3, 9.0, True),  # J4 pushed beyond its 5 N m cap: pressed against its joint limit
+])
+def test_a_5_s_push_does_not_wind_up_the_integral(make_core, sim_spec, joint, push_nm, pressed_to_limit):
+    cfg = SHIPPED.executor
+    run = Run(make_core, sim_spec)
+
+    def push(t):
+        tau = np.zeros(7)
+        if 1.0 <= t < 6.0:
+            tau[joint] = push_nm * min(1.0, (t - 1.0) / 0.2)
+        return tau
+
+    run.run(8.0, follower_push=push)
+    assert all(m == Mode.POLICY for m in run.arrays("mode", 0.3))
+    integral = run.arrays("integral")
+    assert np.all(np.abs(integral) <= np.asarray(cfg.integral_limit_nm) + 1e-12)
+    held = run.arrays("integral", 2.0, 6.0)[:, joint]
+    q_held = run.arrays("q", 2.0, 6.0)[:, joint]
+    if pressed_to_limit:
+        assert q_held.min() >= run.core.follower_model.upper_rad[joint] - 1e-6  # at the stop all along
+        assert np.ptp(held) == 0.0  # frozen while pressed there
+    else:
+        # The integral pushes back as an integral does, but within its bound: the arm stays held off.
+        assert np.abs(q_held - READY_Q[joint]).min() > 1e-3
+    # Released: every command within the clamps, and the arm back at its target without a jump beyond what
+    # the bounded integral can push (its bound over kp) plus the clamp.
+    assert_commands_within_the_clamps(run, since_s=6.0)
+    after = run.arrays("q", 6.0)[:, joint] - READY_Q[joint]
+    sign = np.sign(push_nm)
+    overshoot = max(0.0, float(-(sign * after).min()))
+    assert overshoot <= cfg.integral_limit_nm[joint] / cfg.kp[joint] + 2e-3, overshoot
+    assert abs(after[-1]) < 3e-3
+    q_ref = np.array([r["cmd"].q_ref_rad for r in run.records if r["t"] >= 6.0])
+    assert np.abs(np.diff(q_ref, axis=0)).max() < 0.01  # no setpoint jump at the release
+
+
+def test_the_operator_sharing_the_arm_freezes_the_integral_and_a_takeover_drops_it(make_core, sim_spec):
+    arb = SHIPPED.arbitration
+    run = Run(make_core, sim_spec)
+    threshold = run.core.takeover.threshold_nm[0]
+
+    def lean(t):  # the operator leans on the leader's J1 below the takeover threshold for 5 s
+        tau = np.zeros(7)
+        if 1.0 <= t < 6.0:
+            tau[0] = 0.8 * threshold * min(1.0, (t - 1.0) / 0.3)
+        return tau
+
+    run.run(8.0, smooth_motion, leader_push=lean)
+    modes = run.arrays("mode", 0.3)
+    assert all(m == Mode.POLICY for m in modes), "a push below the threshold must not take over"
+    authority = run.arrays("authority")
+    shared = authority.min(axis=1) < 1.0 - 1e-3
+    assert shared.sum() > 0.5 / 0.002, "the lean should share the arm for a while"
+    assert authority.min() > arb.takeover_authority
+    integral = run.arrays("integral")
+    # The integral does not move in a cycle that follows a shared one (the authority it steps with).
+    frozen = np.flatnonzero(shared[:-1]) + 1
+    np.testing.assert_array_equal(integral[frozen], integral[frozen - 1])
+    assert_commands_within_the_clamps(run)
+    # Then the operator pushes harder and takes over: the integral is gone with the mode change.
+    run.run(3.0, smooth_motion, leader_push=lambda t: np.array([2.0 * threshold, 0, 0, 0, 0, 0, 0]))
+    assert run.core.mode == Mode.TELEOP
+    assert run.core.arbitration_state().reason.startswith("operator takeover: J1 authority")
+    np.testing.assert_array_equal(run.core.executor.integral_nm, 0.0)
+
+
+def test_a_rejected_chunk_and_a_hold_leave_no_integral(make_core, sim_spec):
+    run = Run(make_core, sim_spec)
+    lean = np.array([0.0, 1.0, 0.0, 0.5, 0.0, 0.0, 0.0])  # a steady load the integral takes over
+    run.run(2.0, follower_push=lambda t: lean)
+    before = run.core.executor.integral_nm.copy()
+    assert np.abs(before[1]) > 0.5 and np.abs(before[3]) > 0.2
+    bad = chunk_of(lambda t: READY_Q, run.cell.t_s, 999)
+    bad = dataclasses.replace(bad, positions=np.where(np.arange(7) == 2, np.nan, bad.positions))
+    assert run.core.on_chunk(bad) is False
+    run.run(0.002, follower_push=lambda t: lean, chunks=False)
+    np.testing.assert_array_equal(run.records[-1]["integral"], 0.0)
+    # Built up again, then the policy stops: the chunk goes stale, HOLD, and the integral is dropped.
+    run.run(1.0, follower_push=lambda t: lean)
+    assert np.abs(run.core.executor.integral_nm[1]) > 0.3
+    run.run(1.0, follower_push=lambda t: lean, chunks=False)
+    assert run.core.mode == Mode.HOLD
+    np.testing.assert_array_equal(run.core.executor.integral_nm, 0.0)
+    assert_commands_within_the_clamps(run)
+
+
+def test_the_tracking_law_config_is_checked_naming_the_key():
+    good = {"ki": [1.0] * 7}
+    assert from_dict(ExecutorConfig, good).ki == (1.0,) * 7
+    with pytest.raises(ConfigError, match=r"ki\[2\]"):
+        from_dict(ExecutorConfig, {"ki": [1.0, 1.0, -1.0, 1.0, 1.0, 1.0, 1.0]})
+    with pytest.raises(ConfigError, match=r"integral_limit_nm\[4\].*torque cap"):
+        from_dict(ExecutorConfig, {"integral_limit_nm": [1.0, 1.0, 1.0, 1.0, 2.0, 0.1, 0.1]})
+    with pytest.raises(ConfigError, match="friction_coulomb_nm"):
+        from_dict(ExecutorConfig, {"friction_coulomb_nm": [float("nan")] + [0.0] * 6})
+    with pytest.raises(ConfigError, match="integral_band_rad"):
+        from_dict(ExecutorConfig, {"integral_band_rad": [0.03] * 6 + [0.0]})
+    with pytest.raises(ConfigError, match="inertia_feedforward"):
+        from_dict(ExecutorConfig, {"inertia_feedforward": "yes"})
