@@ -370,18 +370,19 @@ class BridgeCore:
             self._ramp_t0 = t
 
     def _integrate_mask(self) -> np.ndarray | bool:
-        """Where the executor's integral may move this cycle: not while the gains still ramp in after a mode
-        change, and not on a joint the operator shares (J1-J4 at an authority below full, as
-        `_share_with_operator` counts it): the policy must not wind up against the operator's hand."""
+        """Where the executor's integral may grow this cycle (elsewhere it only unwinds): not while the gains
+        still ramp in after a mode change, and not on a joint the operator leans on (J1-J4 with the policy's
+        authority below executor.integral_min_authority): the policy must not wind up against the operator."""
         if self._ramp_from is not None:
             return False
         if not (self.leader_link.linked and self._leader_engaged):
             return True
         a = self.takeover.authority
-        if a.min() > 1.0 - 1e-3:
+        floor = self.config.executor.integral_min_authority
+        if a.min() >= floor:
             return True
         mask = np.ones(7, dtype=bool)
-        mask[ARM] = a > 1.0 - 1e-3
+        mask[ARM] = a >= floor
         return mask
 
     def _share_with_operator(self, t: float, pol: JointReference, lead: ArmState, fol: ArmState) -> JointReference:

@@ -102,14 +102,18 @@ class ExecutorConfig:
     min_future_rows: int = 1  # rows that must still lie in the future when the chunk arrives
     # Precise tracking at the soft gains (executor.py, "The tracking law"): feed-forward torques and a bounded
     # integral, all inside the torque clamp and scaled by the authority like the PD torque.
-    # Integral on the stream's position error [N m/(rad s)]; 0 turns it off. Ours: ki/kp = 2 /s on every joint
-    # (Routh bound of the soft PD on the arm's inertia: ki < kp kd / M, about 4-5 kp on J1-J4).
-    ki: Vec7 = (280.0, 280.0, 240.0, 240.0, 10.0, 10.0, 10.0)
+    # Integral on the stream's position error [N m/(rad s)]; 0 turns it off. Ours: ki/kp = 1 /s on J1-J4, 2 /s on
+    # the wrist (twice that on J1-J4 rings on the simulated cell while the operator's share blends in).
+    ki: Vec7 = (140.0, 140.0, 120.0, 120.0, 10.0, 10.0, 10.0)
     # |integral torque| bound: the arm's Coulomb friction plus a held mug's weight on J2/J4, well inside the cap.
     integral_limit_nm: Vec7 = (2.0, 3.0, 1.5, 2.0, 0.3, 0.3, 0.15)
     # It grows only while the error is below this, per joint (a push that holds the arm further off stops it;
     # it may still unwind). The wrist's kp is 5: its band is wider for the same torque.
     integral_band_rad: Vec7 = (0.03, 0.03, 0.03, 0.03, 0.08, 0.08, 0.08)
+    # ... and only on joints where the policy's authority (authority.py) is at least this: an operator leaning on
+    # the leader stops it. Not 1: the push estimate reads part of the coupling's own lag as a light push
+    # (authority ~0.94 at rest with nobody at the leader, issue 16), which would stop it for good.
+    integral_min_authority: float = 0.9
     # Friction feed-forward tau_c tanh(dq_ref / band) + b dq_ref: the simulated cell's joint friction
     # (sim/config.py ArmSimConfig); on the cell put the identified values here (zeros turn it off).
     friction_coulomb_nm: Vec7 = (1.0, 1.0, 0.5, 0.5, 0.1, 0.1, 0.05)
@@ -129,6 +133,8 @@ class ExecutorConfig:
             if lim > cap:
                 raise ConfigError(f"integral_limit_nm[{i}]", f"{lim} N m exceeds the torque cap {cap} N m")
         _positive(self.integral_band_rad, "integral_band_rad")
+        if not 0.0 < self.integral_min_authority <= 1.0:
+            raise ConfigError("integral_min_authority", f"must lie in (0, 1], got {self.integral_min_authority}")
         if not (math.isfinite(self.friction_velocity_band_rad_s) and self.friction_velocity_band_rad_s > 0):
             raise ConfigError("friction_velocity_band_rad_s", f"must be > 0, got {self.friction_velocity_band_rad_s}")
         for key in ("max_deviation_rad", "chunk_timeout_s", "future_tolerance_s"):

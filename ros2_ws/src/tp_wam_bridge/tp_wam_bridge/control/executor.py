@@ -18,10 +18,10 @@ feed-forward torque that makes the setpoint what the arm does rather than where 
 integral of the position error for what no model holds (static friction, a grasped object's weight). The
 stiffness an operator or an obstacle feels is still kp: the feed-forward does not depend on the measured error
 and the integral is bounded and frozen (`_integrate`) whenever the arm does not follow for a reason the policy
-should not fight: it stops on a clamped setpoint (torque cap, deviation clip, joint-limit margin) and where the
-operator shares the arm (the bridge passes `integrate=False` per joint), and may only unwind toward zero while
-the measured position is outside the limit margin or the error beyond `integral_band_rad` (something holds
-the arm). It is reset on activate / deactivate (every mode change:
+should not fight: it may only unwind toward zero (never grow) on a clamped setpoint (torque cap, deviation
+clip, joint-limit margin), where the operator shares the arm (the bridge passes `integrate=False` per joint),
+while the measured position is outside the limit margin, and while the error is beyond `integral_band_rad`
+(something holds the arm). It is reset on activate / deactivate (every mode change:
 takeover, HOLD, ESTOP) and on every rejected chunk.
 
 Validation (`check_structure` without a clock, `check_timing` with one) rejects, with a reason that names the
@@ -261,8 +261,8 @@ class ChunkExecutor:
              integrate: bool | np.ndarray = True) -> JointReference:
         """The setpoint for the cycle that starts at t_s (activate() first).
 
-        integrate: False (or False per joint) freezes the integral this cycle (the bridge: on the joints the
-        operator shares, and while the gains ramp in after a mode change).
+        integrate: False (or False per joint) lets the integral only unwind this cycle (the bridge: on the joints
+        the operator shares, and while the gains ramp in after a mode change).
         """
         if not self.active:
             raise RuntimeError("ChunkExecutor.step() before activate()")
@@ -286,7 +286,7 @@ class ChunkExecutor:
             self._clamp_cycles += 1
             self.stream.correct(q)
             self._target_row = -1  # re-plan from the corrected state next cycle
-        if self.current is not None and np.any(integrate):
+        if self.current is not None:
             self._integrate(sp.q_rad - q_rad, q_rad, followed & integrate)
         return ref.with_q(q)
 
@@ -301,14 +301,14 @@ class ChunkExecutor:
         return clip(tau, -self.cap, self.cap)
 
     def _integrate(self, error_rad: np.ndarray, q_rad: np.ndarray, allowed: np.ndarray) -> None:
-        """Conditional integration (anti-windup), per joint: it grows only where the setpoint went out unclamped,
-        the arm is inside the limit margin and the error within the band; elsewhere it may only unwind (move
-        toward zero, not past it). `allowed` False (clamped, or frozen by the caller) stops it altogether."""
+        """Conditional integration (anti-windup), per joint: it grows only where `allowed` (the setpoint went out
+        unclamped and the caller does not hold it), the arm is inside the limit margin and the error within the
+        band; elsewhere it may only unwind (move toward zero, never past it)."""
         step = self.ki * error_rad * self.period_s
         grow = allowed & (np.abs(error_rad) < self._band)
         grow &= (q_rad >= self._inside_lo) & (q_rad <= self._inside_hi)
         i = self.integral_nm
-        unwind = allowed & ~grow & (step * i < 0.0)
+        unwind = ~grow & (step * i < 0.0)
         if grow.any() or unwind.any():
             new = clip(i + np.where(grow | unwind, step, 0.0), -self.integral_limit, self.integral_limit)
             # An unwinding joint stops at zero rather than winding up the other way.
