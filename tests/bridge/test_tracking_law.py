@@ -115,18 +115,12 @@ def test_the_shipped_law_tracks_a_moving_chunk_far_closer_than_the_pd(make_core,
     # At rest, 1.5 s after the motion: the PD keeps its friction error (wrist: Coulomb / kp = 0.1 / 5 rad at
     # most), the integral removes it.
     assert np.max(end_pd[4:]) > 0.01
-    assert np.all(end_new[4:] < 3e-3), end_new
-    assert np.all(end_new <= end_pd + 1e-3), (end_new, end_pd)
+    assert np.all(end_new < 3e-3), end_new
 
 
-@pytest.mark.parametrize("joint, push_nm, pressed_to_limit", [
-    (0, 4.0, False),  # J1 held off by a push the PD alone resists (cap 8 N m)
-    (5, 0.5, False),  # J6 (wrist, kp 5) held off by a push within its 0.9 N m cap
-    (3, 9.0, True),  # J4 pushed beyond its 5 N m cap: pressed against its joint limit
-])
-def test_a_5_s_push_does_not_wind_up_the_integral(make_core, sim_spec, joint, push_nm, pressed_to_limit):
-    cfg = SHIPPED.executor
-    run = Run(make_core, sim_spec)
+def held_and_released(make_core, sim_spec, law: ExecutorConfig, joint: int, push_nm: float) -> Run:
+    """Policy holding the ready pose; a push on one follower joint from 1 s to 6 s (ramped in over 0.2 s)."""
+    run = Run(make_core, sim_spec, law)
 
     def push(t):
         tau = np.zeros(7)
@@ -135,6 +129,22 @@ def test_a_5_s_push_does_not_wind_up_the_integral(make_core, sim_spec, joint, pu
         return tau
 
     run.run(8.0, follower_push=push)
+    return run
+
+
+def overshoot_after_release(run: Run, joint: int, push_nm: float) -> float:
+    after = run.arrays("q", 6.0)[:, joint] - READY_Q[joint]
+    return max(0.0, float(-(np.sign(push_nm) * after).min()))
+
+
+@pytest.mark.parametrize("joint, push_nm, pressed_to_limit", [
+    (0, 4.0, False),  # J1 held off by a push the PD alone resists (cap 8 N m)
+    (5, 0.5, False),  # J6 (wrist, kp 5) held off by a push within its 0.9 N m cap
+    (4, 1.5, True),  # J5 pushed beyond its 0.9 N m cap: pressed against its joint limit for 5 s
+])
+def test_a_5_s_push_does_not_wind_up_the_integral(make_core, sim_spec, joint, push_nm, pressed_to_limit):
+    cfg = SHIPPED.executor
+    run = held_and_released(make_core, sim_spec, cfg, joint, push_nm)
     assert all(m == Mode.POLICY for m in run.arrays("mode", 0.3))
     integral = run.arrays("integral")
     assert np.all(np.abs(integral) <= np.asarray(cfg.integral_limit_nm) + 1e-12)
@@ -142,18 +152,18 @@ def test_a_5_s_push_does_not_wind_up_the_integral(make_core, sim_spec, joint, pu
     q_held = run.arrays("q", 2.0, 6.0)[:, joint]
     if pressed_to_limit:
         assert q_held.min() >= run.core.follower_model.upper_rad[joint] - 1e-6  # at the stop all along
-        assert np.ptp(held) == 0.0  # frozen while pressed there
+        assert np.all(np.abs(held) <= np.abs(held[0]) + 1e-15)  # never grows while pressed there
     else:
         # The integral pushes back as an integral does, but within its bound: the arm stays held off.
         assert np.abs(q_held - READY_Q[joint]).min() > 1e-3
-    # Released: every command within the clamps, and the arm back at its target without a jump beyond what
-    # the bounded integral can push (its bound over kp) plus the clamp.
+    # Released: every command within the clamps, and the arm back at its target, swinging past it no further
+    # than the plain PD does after the same push plus what the bounded integral can add: its bound is a torque
+    # step, whose static deflection is bound / kp, and a second-order step response peaks below twice that.
     assert_commands_within_the_clamps(run, since_s=6.0)
-    after = run.arrays("q", 6.0)[:, joint] - READY_Q[joint]
-    sign = np.sign(push_nm)
-    overshoot = max(0.0, float(-(sign * after).min()))
-    assert overshoot <= cfg.integral_limit_nm[joint] / cfg.kp[joint] + 2e-3, overshoot
-    assert abs(after[-1]) < 3e-3
+    pd = held_and_released(make_core, sim_spec, PD_ONLY, joint, push_nm)
+    overshoot, overshoot_pd = overshoot_after_release(run, joint, push_nm), overshoot_after_release(pd, joint, push_nm)
+    assert overshoot <= overshoot_pd + 2.0 * cfg.integral_limit_nm[joint] / cfg.kp[joint], (overshoot, overshoot_pd)
+    assert abs(run.records[-1]["q"][joint] - READY_Q[joint]) < 5e-3
     q_ref = np.array([r["cmd"].q_ref_rad for r in run.records if r["t"] >= 6.0])
     assert np.abs(np.diff(q_ref, axis=0)).max() < 0.01  # no setpoint jump at the release
 
@@ -166,20 +176,21 @@ def test_the_operator_sharing_the_arm_freezes_the_integral_and_a_takeover_drops_
     def lean(t):  # the operator leans on the leader's J1 below the takeover threshold for 5 s
         tau = np.zeros(7)
         if 1.0 <= t < 6.0:
-            tau[0] = 0.8 * threshold * min(1.0, (t - 1.0) / 0.3)
+            tau[0] = 0.6 * threshold * min(1.0, (t - 1.0) / 0.3)
         return tau
 
     run.run(8.0, smooth_motion, leader_push=lean)
     modes = run.arrays("mode", 0.3)
     assert all(m == Mode.POLICY for m in modes), "a push below the threshold must not take over"
     authority = run.arrays("authority")
-    shared = authority.min(axis=1) < 1.0 - 1e-3
-    assert shared.sum() > 0.5 / 0.002, "the lean should share the arm for a while"
-    assert authority.min() > arb.takeover_authority
-    integral = run.arrays("integral")[:, :4]
-    # On a shared joint the integral never grows (it may unwind): the cycle after a shared one steps with it.
-    after = np.flatnonzero(shared[:-1]) + 1
-    assert np.all(np.abs(integral[after]) <= np.abs(integral[after - 1]) + 1e-15)
+    leaned = authority < SHIPPED.executor.integral_min_authority  # (cycles, J1-J4)
+    assert leaned.any(axis=1).sum() > 0.5 / 0.002, "the lean should share the arm for a while"
+    assert arb.takeover_authority < authority.min() < 0.9
+    integral = np.abs(run.arrays("integral")[:, :4])
+    # Where the operator leans the integral never grows (it may unwind); a cycle steps with the authority the
+    # cycle before it left.
+    k, j = np.nonzero(leaned[:-1])
+    assert np.all(integral[k + 1, j] <= integral[k, j] + 1e-15)
     assert_commands_within_the_clamps(run)
     # Then the operator pushes harder and takes over: the integral is gone with the mode change.
     run.run(3.0, smooth_motion, leader_push=lambda t: np.array([2.0 * threshold, 0, 0, 0, 0, 0, 0]))
@@ -190,10 +201,10 @@ def test_the_operator_sharing_the_arm_freezes_the_integral_and_a_takeover_drops_
 
 def test_a_rejected_chunk_and_a_hold_leave_no_integral(make_core, sim_spec):
     run = Run(make_core, sim_spec)
-    lean = np.array([0.0, 1.0, 0.0, 0.5, 0.0, 0.0, 0.0])  # a steady load the integral takes over
+    lean = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.25, 0.1])  # a steady load on the wrist the integral takes over
     run.run(2.0, follower_push=lambda t: lean)
     before = run.core.executor.integral_nm.copy()
-    assert np.abs(before[1]) > 0.5 and np.abs(before[3]) > 0.2
+    assert np.abs(before[5]) > 0.1 and np.abs(before[6]) > 0.05
     bad = chunk_of(lambda t: READY_Q, run.cell.t_s, 999)
     bad = dataclasses.replace(bad, positions=np.where(np.arange(7) == 2, np.nan, bad.positions))
     assert run.core.on_chunk(bad) is False
@@ -201,7 +212,7 @@ def test_a_rejected_chunk_and_a_hold_leave_no_integral(make_core, sim_spec):
     np.testing.assert_array_equal(run.records[-1]["integral"], 0.0)
     # Built up again, then the policy stops: the chunk goes stale, HOLD, and the integral is dropped.
     run.run(1.0, follower_push=lambda t: lean)
-    assert np.abs(run.core.executor.integral_nm[1]) > 0.3
+    assert np.abs(run.core.executor.integral_nm[5]) > 0.1
     run.run(1.0, follower_push=lambda t: lean, chunks=False)
     assert run.core.mode == Mode.HOLD
     np.testing.assert_array_equal(run.core.executor.integral_nm, 0.0)

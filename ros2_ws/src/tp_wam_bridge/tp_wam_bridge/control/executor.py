@@ -267,7 +267,8 @@ class ChunkExecutor:
         if not self.active:
             raise RuntimeError("ChunkExecutor.step() before activate()")
         rejected = self.counters.rejected
-        if rejected != self._seen_rejections:
+        dropped = rejected != self._seen_rejections
+        if dropped:  # a rejected chunk leaves no integral behind (none in this cycle's command either)
             self._seen_rejections = rejected
             self.reset_integral()
         if self.current is None:
@@ -286,7 +287,7 @@ class ChunkExecutor:
             self._clamp_cycles += 1
             self.stream.correct(q)
             self._target_row = -1  # re-plan from the corrected state next cycle
-        if self.current is not None:
+        if self.current is not None and not dropped:
             self._integrate(sp.q_rad - q_rad, q_rad, followed & integrate)
         return ref.with_q(q)
 
