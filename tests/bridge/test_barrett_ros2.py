@@ -15,6 +15,7 @@ from tp_wam_bridge.backends.barrett_ros2 import (
 from tp_wam_bridge.cell_io import ArmCommand, CellCommand
 from tp_wam_bridge.modes import Mode
 from tp_wam_bridge.msgs.convert import ChunkData, RosbagsFactory, SetModeRequest, arrays_to_joint_state
+from tp_wam_bridge.serve.bridge_params import BridgeNodeParams, bridge_config_for
 
 READY_Q = np.array([0.0, 0.75, 0.0, 1.95, 0.0, 0.44, 0.0])
 HAND_NAMES = ("bhand_j11_joint", "bhand_j21_joint", "bhand_j12_joint", "bhand_j22_joint", "bhand_j32_joint",
@@ -82,7 +83,8 @@ def test_commands_become_rt_joint_positions(factory):
 def test_bridge_runs_policy_on_the_driver_interface(factory, make_core):
     """The bridge core on this backend: no leader (no TELEOP), POLICY streams targets, a stale chunk holds."""
     core_io = BarrettRos2Core()
-    bridge = make_core()
+    bridge = make_core(bridge_config_for(BridgeNodeParams(backend="barrett_ros2")))
+    assert not any(bridge.config.executor.ki) and not bridge.config.executor.inertia_feedforward  # position-only
     q = READY_Q.copy()
     t = 0.0
     targets = []

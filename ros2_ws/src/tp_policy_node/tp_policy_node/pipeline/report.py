@@ -208,7 +208,8 @@ def write_report(job, command: str | None = None) -> Path:
         f"their tick), episodes end {e.success_hold_s} s after the mug hangs or at {e.max_episode_s} s; bridge "
         f"stale-chunk timeout {e.resolved_chunk_timeout_s(0.5)} s; chunk executor kp "
         f"{'/'.join(f'{k:g}' for k in cfg.executor.kp)}, torque clamp "
-        f"{'/'.join(f'{k:g}' for k in cfg.executor.torque_cap_nm)} N m (`bridge_config.yaml`).")
+        f"{'/'.join(f'{k:g}' for k in cfg.executor.torque_cap_nm)} N m, {_tracking_law(cfg.executor)} "
+        f"(`bridge_config.yaml`).")
     add("")
 
     # ------------------------------------------------------------------ success
@@ -345,3 +346,16 @@ def _latest_meta(run_dir: Path) -> dict | None:
     except OSError:
         return None
     return _read_json(run_dir / "checkpoints" / name / "policy.json")
+
+
+def _tracking_law(executor) -> str:
+    """What the executor adds to its PD (issue 14), in words."""
+    parts = []
+    if any(executor.ki):
+        parts.append(f"integral ki {'/'.join(f'{k:g}' for k in executor.ki)} (bound "
+                     f"{'/'.join(f'{k:g}' for k in executor.integral_limit_nm)} N m)")
+    if any(executor.friction_coulomb_nm) or any(executor.friction_viscous_nm_s):
+        parts.append("friction feed-forward")
+    if executor.inertia_feedforward:
+        parts.append("inertia feed-forward")
+    return "with " + ", ".join(parts) if parts else "PD only"

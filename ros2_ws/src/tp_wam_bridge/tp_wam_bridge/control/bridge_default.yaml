@@ -37,6 +37,16 @@ executor:
   limit_tolerance_rad: 0.05
   limit_margin_rad: 0.01
   min_future_rows: 1
+  # The tracking law (executor.py): integral with anti-windup, friction and inertia feed-forward (issue 14).
+  ki: [140.0, 140.0, 120.0, 120.0, 10.0, 10.0, 10.0]
+  integral_limit_nm: [2.0, 3.0, 1.5, 2.0, 0.3, 0.3, 0.15]
+  integral_band_rad: [0.03, 0.03, 0.03, 0.03, 0.08, 0.08, 0.08]
+  integral_min_authority: 0.9
+  friction_coulomb_nm: [1.0, 1.0, 0.5, 0.5, 0.1, 0.1, 0.05]  # the simulated cell's; on the cell: identified values
+  friction_viscous_nm_s: [1.5, 1.5, 0.8, 0.8, 0.15, 0.15, 0.05]
+  friction_velocity_band_rad_s: 0.02
+  inertia_feedforward: true
+  feedforward_cap_fraction: 0.5
 hold:
   kp: [750.0, 1000.0, 400.0, 200.0, 10.0, 10.0, 2.5]
   kd: [8.3, 8.0, 3.3, 0.8, 0.5, 0.5, 0.05]

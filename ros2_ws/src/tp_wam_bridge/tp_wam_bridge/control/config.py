@@ -12,7 +12,7 @@ Follower vectors have 7 entries (wam_j1..wam_j7), leader J1-J4 vectors 4, leader
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -121,6 +121,9 @@ class ExecutorConfig:
     friction_velocity_band_rad_s: float = 0.02
     # Inertia feed-forward M(q) ddq_ref + C(q, dq_ref) dq_ref from the follower model (gravity is the backend's).
     inertia_feedforward: bool = True
+    # The whole feed-forward (friction + inertia + integral) stays within this fraction of the torque cap, so
+    # the PD keeps the rest of the cap for feedback (the clamp bounds the sum).
+    feedforward_cap_fraction: float = 0.5
 
     def validate(self) -> None:
         for key in ("kp", "kd", "torque_cap_nm", "max_velocity_rad_s", "max_acceleration_rad_s2", "max_jerk_rad_s3"):
@@ -133,6 +136,8 @@ class ExecutorConfig:
             if lim > cap:
                 raise ConfigError(f"integral_limit_nm[{i}]", f"{lim} N m exceeds the torque cap {cap} N m")
         _positive(self.integral_band_rad, "integral_band_rad")
+        if not 0.0 <= self.feedforward_cap_fraction <= 1.0:
+            raise ConfigError("feedforward_cap_fraction", f"must lie in [0, 1], got {self.feedforward_cap_fraction}")
         if not 0.0 < self.integral_min_authority <= 1.0:
             raise ConfigError("integral_min_authority", f"must lie in (0, 1], got {self.integral_min_authority}")
         if not (math.isfinite(self.friction_velocity_band_rad_s) and self.friction_velocity_band_rad_s > 0):
@@ -145,6 +150,14 @@ class ExecutorConfig:
                 raise ConfigError(key, f"must be >= 0, got {getattr(self, key)}")
         if self.min_future_rows < 1:
             raise ConfigError("min_future_rows", f"must be >= 1, got {self.min_future_rows}")
+
+
+def position_only(config: ExecutorConfig) -> ExecutorConfig:
+    """The executor law for a position-only backend (Barrett's ROS 2 driver): no torque terms. Its feed-forward
+    cannot reach the arm there, and the torque clamp would shift the position target by -feed-forward / kp,
+    which a position servo follows (a runaway, not a torque)."""
+    z = (0.0,) * 7
+    return replace(config, ki=z, friction_coulomb_nm=z, friction_viscous_nm_s=z, inertia_feedforward=False)
 
 
 @dataclass(frozen=True)

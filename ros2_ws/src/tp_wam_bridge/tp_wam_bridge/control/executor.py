@@ -118,6 +118,7 @@ class ChunkExecutor:
         self.coulomb = np.asarray(config.friction_coulomb_nm, dtype=np.float64)
         self.viscous = np.asarray(config.friction_viscous_nm_s, dtype=np.float64)
         self._band = np.asarray(config.integral_band_rad, dtype=np.float64)
+        self._ff_cap = config.feedforward_cap_fraction * self.cap
         self._inside_lo = self.lower + config.limit_margin_rad
         self._inside_hi = self.upper - config.limit_margin_rad
         self._inertia = None
@@ -293,13 +294,13 @@ class ChunkExecutor:
 
     def tracking_torque(self, q_rad: np.ndarray, dq_ref_rad_s: np.ndarray, ddq_ref_rad_s2: np.ndarray) -> np.ndarray:
         """The feed-forward of the tracking law [N m]: friction + inertia of the reference motion + the integral,
-        within +-cap (so the clamps keep their meaning)."""
+        within feedforward_cap_fraction of the cap (the PD keeps the rest for feedback)."""
         tau = self.coulomb * np.tanh(dq_ref_rad_s * (1.0 / self.config.friction_velocity_band_rad_s))
         tau += self.viscous * dq_ref_rad_s
         if self._inertia is not None:
             tau += self._inertia(q_rad, dq_ref_rad_s, ddq_ref_rad_s2)
         tau += self.integral_nm
-        return clip(tau, -self.cap, self.cap)
+        return clip(tau, -self._ff_cap, self._ff_cap)
 
     def _integrate(self, error_rad: np.ndarray, q_rad: np.ndarray, allowed: np.ndarray) -> None:
         """Conditional integration (anti-windup), per joint: it grows only where `allowed` (the setpoint went out

@@ -22,7 +22,7 @@ from typing import Literal
 
 from tp_wam_bridge.cell_spec import CellSpec
 from tp_wam_bridge.config_io import ConfigError
-from tp_wam_bridge.control.config import BridgeConfig, load_bridge_config
+from tp_wam_bridge.control.config import BridgeConfig, load_bridge_config, position_only
 from tp_wam_bridge.serve.params import param
 
 SIM_PORT = 15510  # the sim_cell node's simulated "real-time server"
@@ -104,6 +104,8 @@ def bridge_config_for(params: BridgeNodeParams) -> BridgeConfig:
         raise ConfigError("config", str(exc)) from None
     if params.initial_mode:
         config = replace(config, arbitration=replace(config.arbitration, initial_mode=params.initial_mode))
+    if params.backend == "barrett_ros2":  # position-only: the executor's torque terms cannot reach the arm
+        config = replace(config, executor=position_only(config.executor))
     return config
 
 
