@@ -232,3 +232,13 @@ def test_the_tracking_law_config_is_checked_naming_the_key():
         from_dict(ExecutorConfig, {"integral_band_rad": [0.03] * 6 + [0.0]})
     with pytest.raises(ConfigError, match="inertia_feedforward"):
         from_dict(ExecutorConfig, {"inertia_feedforward": "yes"})
+
+
+def test_the_main_job_executes_with_the_shipped_law_and_checks_it_at_the_edge():
+    from tp_policy_node.pipeline.config import MainJobConfig
+
+    assert from_dict(MainJobConfig, {}).executor == SHIPPED.executor
+    with pytest.raises(ConfigError, match=r"job\.yaml: executor\.integral_limit_nm\[4\]: .* exceeds the torque cap"):
+        from_dict(MainJobConfig, {"executor": {"integral_limit_nm": [1, 1, 1, 1, 2, 0.1, 0.1]}}, source="job.yaml")
+    with pytest.raises(ConfigError, match=r"executor\.feedforward_cap_fraction"):
+        from_dict(MainJobConfig, {"executor": {"feedforward_cap_fraction": 1.5}})
