@@ -242,3 +242,20 @@ def test_the_main_job_executes_with_the_shipped_law_and_checks_it_at_the_edge():
         from_dict(MainJobConfig, {"executor": {"integral_limit_nm": [1, 1, 1, 1, 2, 0.1, 0.1]}}, source="job.yaml")
     with pytest.raises(ConfigError, match=r"executor\.feedforward_cap_fraction"):
         from_dict(MainJobConfig, {"executor": {"feedforward_cap_fraction": 1.5}})
+
+
+def test_the_operator_share_scales_the_whole_policy_torque_feed_forward_included():
+    """What reaches the arm while shared is (1 - w) of the policy's torque, integral and feed-forward included, plus
+    w of the teleop coupling's, at every measured state (blend_references, as _share_with_operator uses it)."""
+    from tp_wam_bridge.control.setpoint import blend_references, reference
+
+    rng = np.random.default_rng(3)
+    e = SHIPPED.executor
+    for _ in range(50):
+        pol = reference(rng.normal(size=7), rng.normal(size=7), e.kp, e.kd, rng.normal(size=7))
+        tel = reference(rng.normal(size=7), rng.normal(size=7), SHIPPED.teleop.follower_kp, SHIPPED.teleop.follower_kd)
+        w = np.zeros(7)
+        w[:4] = rng.uniform(0, 1, size=4)  # 1 - authority on J1-J4
+        q, dq = rng.normal(size=7), rng.normal(size=7)
+        mixed = blend_references(w, pol, tel).torque_at(q, dq)
+        np.testing.assert_allclose(mixed, (1 - w) * pol.torque_at(q, dq) + w * tel.torque_at(q, dq), atol=1e-9)
