@@ -119,8 +119,11 @@ class ChunkExecutor:
         self.viscous = np.asarray(config.friction_viscous_nm_s, dtype=np.float64)
         self._band = np.asarray(config.integral_band_rad, dtype=np.float64)
         self._ff_cap = config.feedforward_cap_fraction * self.cap
-        self._inside_lo = self.lower + config.limit_margin_rad
-        self._inside_hi = self.upper - config.limit_margin_rad
+        self._inv_band = 1.0 / config.friction_velocity_band_rad_s
+        self._ki_dt = self.ki * self.period_s
+        self._has_integral = bool(np.any(self.ki > 0))
+        self._inside_mid = 0.5 * (self.lower + self.upper)
+        self._inside_half = 0.5 * (self.upper - self.lower) - config.limit_margin_rad
         self._inertia = None
         if config.inertia_feedforward:
             if model is None:
@@ -294,8 +297,12 @@ class ChunkExecutor:
 
     def tracking_torque(self, q_rad: np.ndarray, dq_ref_rad_s: np.ndarray, ddq_ref_rad_s2: np.ndarray) -> np.ndarray:
         """The feed-forward of the tracking law [N m]: friction + inertia of the reference motion + the integral,
-        within feedforward_cap_fraction of the cap (the PD keeps the rest for feedback)."""
-        tau = self.coulomb * np.tanh(dq_ref_rad_s * (1.0 / self.config.friction_velocity_band_rad_s))
+        within feedforward_cap_fraction of the cap (the PD keeps the rest for feedback).
+
+        Coulomb friction enters as tau_c sat(dq_ref / band): linear below the velocity band, full beyond it (a
+        smoothed sign, so the feed-forward does not chatter around a reversal)."""
+        sat = clip(dq_ref_rad_s * self._inv_band, -1.0, 1.0)
+        tau = self.coulomb * sat
         tau += self.viscous * dq_ref_rad_s
         if self._inertia is not None:
             tau += self._inertia(q_rad, dq_ref_rad_s, ddq_ref_rad_s2)
@@ -306,10 +313,16 @@ class ChunkExecutor:
         """Conditional integration (anti-windup), per joint: it grows only where `allowed` (the setpoint went out
         unclamped and the caller does not hold it), the arm is inside the limit margin and the error within the
         band; elsewhere it may only unwind (move toward zero, never past it)."""
-        step = self.ki * error_rad * self.period_s
-        grow = allowed & (np.abs(error_rad) < self._band)
-        grow &= (q_rad >= self._inside_lo) & (q_rad <= self._inside_hi)
+        if not self._has_integral:
+            return
+        step = self._ki_dt * error_rad
+        grow = np.abs(error_rad) < self._band
+        grow &= np.abs(q_rad - self._inside_mid) <= self._inside_half  # inside the limit margin
+        grow &= allowed
         i = self.integral_nm
+        if grow.all():  # the usual cycle
+            self.integral_nm = clip(i + step, -self.integral_limit, self.integral_limit)
+            return
         unwind = ~grow & (step * i < 0.0)
         if grow.any() or unwind.any():
             new = clip(i + np.where(grow | unwind, step, 0.0), -self.integral_limit, self.integral_limit)
@@ -375,4 +388,5 @@ class _InertiaTorque:
         self._data = self._model.createData()
 
     def __call__(self, q_rad, dq_rad_s, ddq_rad_s2) -> np.ndarray:
-        return np.array(pin.rnea(self._model, self._data, q_rad, dq_rad_s, ddq_rad_s2))
+        """The torque [N m], in pinocchio's buffer: valid until the next call (add it, do not keep it)."""
+        return pin.rnea(self._model, self._data, q_rad, dq_rad_s, ddq_rad_s2)
