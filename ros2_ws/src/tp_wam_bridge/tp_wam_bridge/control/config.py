@@ -114,7 +114,7 @@ class ExecutorConfig:
     # the leader stops it. Not 1: the push estimate reads part of the coupling's own lag as a light push
     # (authority ~0.94 at rest with nobody at the leader, issue 16), which would stop it for good.
     integral_min_authority: float = 0.9
-    # Friction feed-forward tau_c sat(dq_ref / band) + b dq_ref: the simulated cell's joint friction
+    # Friction feed-forward tau_c tanh(dq_ref / band) + b dq_ref: the simulated cell's joint friction
     # (sim/config.py ArmSimConfig); on the cell put the identified values here (zeros turn it off).
     friction_coulomb_nm: Vec7 = (1.0, 1.0, 0.5, 0.5, 0.1, 0.1, 0.05)
     friction_viscous_nm_s: Vec7 = (1.5, 1.5, 0.8, 0.8, 0.15, 0.15, 0.05)

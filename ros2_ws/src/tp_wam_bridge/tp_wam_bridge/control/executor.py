@@ -299,10 +299,9 @@ class ChunkExecutor:
         """The feed-forward of the tracking law [N m]: friction + inertia of the reference motion + the integral,
         within feedforward_cap_fraction of the cap (the PD keeps the rest for feedback).
 
-        Coulomb friction enters as tau_c sat(dq_ref / band): linear below the velocity band, full beyond it (a
-        smoothed sign, so the feed-forward does not chatter around a reversal)."""
-        sat = clip(dq_ref_rad_s * self._inv_band, -1.0, 1.0)
-        tau = self.coulomb * sat
+        Coulomb friction enters as tau_c tanh(dq_ref / band): a smoothed sign, so the feed-forward does not
+        chatter around a reversal."""
+        tau = self.coulomb * np.tanh(dq_ref_rad_s * self._inv_band)
         tau += self.viscous * dq_ref_rad_s
         if self._inertia is not None:
             tau += self._inertia(q_rad, dq_ref_rad_s, ddq_ref_rad_s2)
