@@ -17,8 +17,8 @@ feed-forward torque that makes the setpoint what the arm does rather than where 
 (M(q) ddq_ref + C(q, dq_ref) dq_ref of the follower model; gravity compensation is the backend's) and a bounded
 integral of the position error for what no model holds (static friction, a grasped object's weight). The
 stiffness an operator or an obstacle feels is still kp: the feed-forward does not depend on the measured error
-and the integral is bounded and frozen (`_integrate`) whenever the arm does not follow for a reason the policy
-should not fight: it may only unwind toward zero (never grow) on a clamped setpoint (torque cap, deviation
+and the integral is bounded and held back (`_integrate`) whenever the arm does not follow for a reason the
+policy should not fight: it may only unwind toward zero (never grow) on a clamped setpoint (torque cap, deviation
 clip, joint-limit margin), where the operator shares the arm (the bridge passes `integrate=False` per joint),
 while the measured position is outside the limit margin, and while the error is beyond `integral_band_rad`
 (something holds the arm). It is reset on activate / deactivate (every mode change:
@@ -130,7 +130,6 @@ class ChunkExecutor:
                 raise ValueError("executor.inertia_feedforward needs the follower model (ChunkExecutor(model=...))")
             self._inertia = _InertiaTorque(model)
         self.integral_nm = np.zeros(self.n)  # the integral torque (replaced, never modified in place)
-        self._integral_resets = 0
         self._seen_rejections = 0
         self.stream = JerkLimitedStream(self.n, period_s, config.max_velocity_rad_s, config.max_acceleration_rad_s2,
                                         config.max_jerk_rad_s3)
@@ -259,7 +258,6 @@ class ChunkExecutor:
 
     def reset_integral(self) -> None:
         self.integral_nm = np.zeros(self.n)
-        self._integral_resets += 1
 
     def step(self, t_s: float, q_rad: np.ndarray, dq_rad_s: np.ndarray,
              integrate: bool | np.ndarray = True) -> JointReference:
