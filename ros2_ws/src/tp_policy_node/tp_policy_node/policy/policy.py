@@ -7,17 +7,26 @@ chunk = policy.to_chunk(obs, out, sequence)                 # -> tp_wam_bridge.m
 ```
 One `act` = check the observation (shapes, NaN/Inf: ValueError naming what is wrong), normalize, run the
 encoder once (only on frames not seen at the previous tick: `frame_cache`), integrate the method with the
-hoisted field (FiLM time terms cached per lambda across calls), un-normalize. `backend="onnxruntime"` runs the
-U-Net body and the image encoders in ONNX Runtime (policy/runtime.py). The wall time of every call is recorded
-(`latency_summary`).
+hoisted field (FiLM time terms cached per lambda across calls), un-normalize. The wall time of every call is
+recorded (`latency_summary`). `backend` (the policy parameter of the node, evaluate.py and bench_policy.py):
+- `eager`: PyTorch (any device);
+- `onnx`: the U-Net body and the image encoders in ONNX Runtime, fp32 (policy/runtime.py);
+- `int8`: ONNX Runtime with the checkpoint's gated int8 graphs (policy/export.py: built into `<ckpt>/export/` at
+  load or by tools/export_policy.py, rebuilt when the weights change); a checkpoint whose int8 export cannot be
+  built or fails the accuracy gate runs `onnx` instead, with the reason logged and kept in `backend_reason`;
+- `auto` (from_checkpoint's default): the fastest that passes the gate, i.e. `int8` if it passed, else `onnx`
+  (`eager` on a GPU).
+`torch` and `onnxruntime` are accepted as the old names of `eager` and `onnx`.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -33,12 +42,15 @@ from tp_policy_node.data.layout import DataLayout
 from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.observation import Observation
 from tp_policy_node.policy.config import PolicyConfig
+from tp_policy_node.policy.export import BODY_INT8, canonical_backend, encoder_file
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.processing import chunk_positions, observation_batch
 from tp_policy_node.policy.runtime import FrameFeatureCache, OnnxImageEncoder, OnnxUnetBody
 from tp_wam_bridge.cell_spec import CellSpec
 from tp_wam_bridge.config_io import ConfigError, from_dict
 from tp_wam_bridge.msgs.convert import ChunkData
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -62,17 +74,22 @@ class Policy:
         spec: CellSpec | None = None,
         meta: dict | None = None,
         device: str | torch.device = "cpu",
-        backend: str = "torch",
+        backend: str = "eager",
         frame_cache: bool = True,
         threads: int | None = None,
+        int8_graphs: dict[str, bytes] | None = None,
+        backend_reason: str = "",
     ):
-        if backend not in ("torch", "onnxruntime"):
-            raise ValueError(f"unknown policy backend {backend!r} (torch | onnxruntime)")
+        backend = canonical_backend(backend)
+        if backend == "auto":
+            raise ValueError("backend 'auto' is resolved by Policy.from_checkpoint (it needs the checkpoint's export)")
+        if backend == "int8" and not int8_graphs:
+            raise ValueError("backend 'int8' needs the exported int8 graphs (Policy.from_checkpoint builds them)")
         if threads:
             torch.set_num_threads(threads)  # process-wide, as torch's thread pool is
         self.device = torch.device(device)
-        if backend == "onnxruntime" and self.device.type != "cpu":
-            raise ValueError("the onnxruntime backend runs on the CPU; use backend='torch' on a GPU")
+        if backend != "eager" and self.device.type != "cpu":
+            raise ValueError(f"the {backend} backend runs on the CPU (ONNX Runtime); use backend='eager' on a GPU")
         self.model = model.to(self.device, torch.float32).eval()
         self.config: PolicyConfig = model.config
         self.layout: DataLayout = model.layout
@@ -80,16 +97,25 @@ class Policy:
         self.low_dim_norm = low_dim_norm
         self._spec = spec
         self.meta = meta or {}
+        self.checkpoint_dir: Path | None = None
         self._time_cache: dict = {}
         self.latencies_s: deque[float] = deque(maxlen=10_000)
         self.backend = backend
+        self.backend_reason = backend_reason
         self.frame_cache = FrameFeatureCache(4 * model.layout.windows.obs_window) if frame_cache else None
         self._body = None
         self._image_encoders = dict(model.encoder.image_encoders.items())
-        if backend == "onnxruntime":
-            self._body = OnnxUnetBody(model.net, model.horizon, threads)
+        graphs = int8_graphs or {}
+        self.precision = {"unet": "fp32", "encoders": "fp32"}
+        if backend in ("onnx", "int8"):
+            self._body = OnnxUnetBody(model.net, model.horizon, threads, model_bytes=graphs.get(BODY_INT8))
             for cam, enc in model.encoder.image_encoders.items():
-                self._image_encoders[cam] = OnnxImageEncoder(enc, model.encoder.crop_hw[cam], threads)
+                self._image_encoders[cam] = OnnxImageEncoder(enc, model.encoder.crop_hw[cam], threads,
+                                                             model_bytes=graphs.get(encoder_file(cam)))
+            if backend == "int8":
+                self.precision = {"unet": "int8" if BODY_INT8 in graphs else "fp32",
+                                  "encoders": "int8" if all(encoder_file(c) in graphs for c in model.encoder.cameras)
+                                  and model.encoder.cameras else "fp32"}
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -99,11 +125,16 @@ class Policy:
         device: str | torch.device = "cpu",
         expected_spec: CellSpec | None = None,
         expected_layout: DataLayout | None = None,
-        backend: str = "torch",
+        backend: str = "eager",
         frame_cache: bool = True,
         threads: int | None = None,
+        data_path: str | None = None,
     ) -> "Policy":
         """Load a checkpoint directory (or a run directory: its latest checkpoint). Never unpickles.
+
+        backend: eager | onnx | int8 | auto (module doc). int8 and auto read `<ckpt>/export/` if it was made from
+        these weights, else build it (calibration on the checkpoint's dataset, or `data_path`) and write it there;
+        when that fails, or the int8 graphs fail the accuracy gate, the policy runs onnx (fp32) and logs why.
 
         expected_spec / expected_layout: the cell or data the policy will run on; any difference in what the
         policy depends on (state columns, cameras and their sizes, low-dim keys, rate, windows) is refused with
@@ -143,9 +174,25 @@ class Policy:
                 f"({layout.state_dim} state, {layout.low_dim_dim} low-dim)"
             )
         model = PolicyModel(config, layout)
-        load_state_strict(model, read_tensors(path / meta["weights"]["file"]), str(path))
-        return cls(model, state_norm, low_norm, spec=spec, meta=meta, device=device, backend=backend,
-                   frame_cache=frame_cache, threads=threads)
+        weights = path / meta["weights"]["file"]
+        load_state_strict(model, read_tensors(weights), str(path))
+        backend = canonical_backend(backend)
+        graphs, reason = None, ""
+        if backend == "auto" and torch.device(device).type != "cpu":
+            backend, reason = "eager", f"auto on {device}: eager (ONNX Runtime runs on the CPU)"
+        elif backend in ("auto", "int8"):
+            from tp_policy_node.policy.export import resolve_int8
+
+            graphs, reason = resolve_int8(path, weights, model, meta, state_norm, low_norm, threads, data_path)
+            if graphs is None:
+                log.warning("%s: backend %s runs onnx (fp32): %s", path, backend, reason)
+                backend = "onnx"
+            else:
+                backend = "int8"
+        policy = cls(model, state_norm, low_norm, spec=spec, meta=meta, device=device, backend=backend,
+                     frame_cache=frame_cache, threads=threads, int8_graphs=graphs, backend_reason=reason)
+        policy.checkpoint_dir = path
+        return policy
 
     # ------------------------------------------------------------------ properties
     @property

@@ -74,12 +74,12 @@ def _session(model_bytes: bytes, threads: int | None):
     return ort.InferenceSession(model_bytes, options, providers=["CPUExecutionProvider"])
 
 
-def _export(module: nn.Module, args: tuple, names: list[str]) -> bytes:
+def _export(module: nn.Module, args: tuple, names: list[str], dynamic: dict | None = None) -> bytes:
     buffer = io.BytesIO()
-    with warnings.catch_warnings():
+    with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer warnings about shape checks that are constant at export
         torch.onnx.export(module, args, buffer, input_names=names, output_names=["out"], dynamo=False,
-                          opset_version=17)
+                          opset_version=17, dynamic_axes=dynamic)
     return buffer.getvalue()
 
 
@@ -94,20 +94,30 @@ class _Body(nn.Module):
         return self.net.forward_with_film(x, src, list(torch.split(film, self.sizes, dim=1)))
 
 
-class OnnxUnetBody:
-    """Drop-in for ConditionalUnet1D.forward_with_film at batch 1 and a fixed chunk length."""
+def unet_body_onnx(net: ConditionalUnet1D, horizon: int) -> bytes:
+    """The U-Net's convolutional body as ONNX: inputs x (B, H, D), [source (B, H, D),] film (B, sum 2C); any B."""
+    body = _Body(net, net.source_dim > 0).eval()
+    x = torch.zeros(2, horizon, net.sample_dim)
+    film = torch.zeros(2, sum(body.sizes))
+    args = (x, torch.zeros(2, horizon, net.source_dim), film) if body.source else (x, film)
+    names = ["x", "source", "film"] if body.source else ["x", "film"]
+    return _export(body, args, names, {n: {0: "b"} for n in [*names, "out"]})
 
-    def __init__(self, net: ConditionalUnet1D, horizon: int, threads: int | None = None):
+
+def image_encoder_onnx(encoder: nn.Module, crop_hw: tuple[int, int]) -> bytes:
+    """A camera's ResNet as ONNX: (N, 3, h, w) float crops in [0, 1] -> (N, feature_dim); any N."""
+    return _export(encoder.eval(), (torch.zeros(2, 3, *crop_hw),), ["image"], {"image": {0: "n"}, "out": {0: "n"}})
+
+
+class OnnxUnetBody:
+    """Drop-in for ConditionalUnet1D.forward_with_film at a fixed chunk length: the fp32 graph exported at
+    construction, or `model_bytes` (e.g. the int8 graph of policy/export.py)."""
+
+    def __init__(self, net: ConditionalUnet1D, horizon: int, threads: int | None = None,
+                 model_bytes: bytes | None = None):
         self.net = net
         self.uses_source = net.source_dim > 0
-        body = _Body(net, self.uses_source).eval()
-        x = torch.zeros(1, horizon, net.sample_dim)
-        film = torch.zeros(1, sum(body.sizes))
-        args = (x, torch.zeros(1, horizon, net.source_dim), film) if self.uses_source else (x, film)
-        names = ["x", "source", "film"] if self.uses_source else ["x", "film"]
-        with torch.no_grad():
-            self.session = _session(_export(body, args, names), threads)
-        self.names = names
+        self.session = _session(model_bytes or unet_body_onnx(net, horizon), threads)
 
     def __call__(self, x: torch.Tensor, source: torch.Tensor | None, film: list[torch.Tensor]) -> torch.Tensor:
         flat = torch.cat([f.expand(x.shape[0], -1) for f in film], dim=1)
@@ -118,16 +128,12 @@ class OnnxUnetBody:
 
 
 class OnnxImageEncoder:
-    """Drop-in for a camera's ResNetImageEncoder on (N, 3, h, w) float crops, any N."""
+    """Drop-in for a camera's ResNetImageEncoder on (N, 3, h, w) float crops, any N (fp32 graph exported at
+    construction, or `model_bytes`)."""
 
-    def __init__(self, encoder: nn.Module, crop_hw: tuple[int, int], threads: int | None = None):
-        x = torch.zeros(2, 3, *crop_hw)
-        buffer = io.BytesIO()
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(encoder.eval(), (x,), buffer, input_names=["image"], output_names=["out"],
-                              dynamic_axes={"image": {0: "n"}, "out": {0: "n"}}, dynamo=False, opset_version=17)
-        self.session = _session(buffer.getvalue(), threads)
+    def __init__(self, encoder: nn.Module, crop_hw: tuple[int, int], threads: int | None = None,
+                 model_bytes: bytes | None = None):
+        self.session = _session(model_bytes or image_encoder_onnx(encoder, crop_hw), threads)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         return torch.from_numpy(self.session.run(None, {"image": x.detach().float().contiguous().numpy()})[0])
