@@ -55,6 +55,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--max-episode-s", type=float, help="simulated time limit per episode (default 30)")
     p.add_argument("--workers", type=int, help="episodes in parallel processes (default 1)")
     p.add_argument("--threads", type=int, help="torch threads per process (default 1)")
+    p.add_argument("--backend", choices=["auto", "eager", "onnx", "int8"],
+                   help="inference backend (default auto: int8 where the checkpoint's export passed its accuracy "
+                        "gate, else onnx fp32)")
     p.add_argument("--videos", type=int, nargs="*", help="episode indices (0-based) to record as mp4 (needs --out)")
     p.add_argument("--config", help="EvalConfig YAML (flags override its values)")
     p.add_argument("--spec", default="cell_sim", help="the simulated cell's spec (default cell_sim)")
@@ -73,7 +76,7 @@ def build_config(args: argparse.Namespace) -> EvalConfig:
     flags = {"episodes": args.episodes, "seed": args.seed, "nfe": args.nfe, "sampler": args.sampler,
              "noise_scale": args.noise_scale, "execute_steps": args.execute_steps, "replan": args.replan,
              "latency": args.latency, "fixed_latency_s": args.fixed_latency_s, "max_episode_s": args.max_episode_s,
-             "workers": args.workers, "threads": args.threads,
+             "workers": args.workers, "threads": args.threads, "backend": args.backend,
              "videos": list(args.videos) if args.videos is not None else None}
     data.update({k: v for k, v in flags.items() if v is not None})
     if args.allow_demo_seeds:
@@ -124,7 +127,8 @@ def main(argv=None) -> int:
     s = report["summary"]
     lo, hi = s["success_ci95"]
     print(json.dumps({
-        "checkpoint": report["checkpoint"]["path"], "method": report["checkpoint"]["method"], "nfe": report["nfe"],
+        "checkpoint": report["checkpoint"]["path"], "method": report["checkpoint"]["method"],
+        "backend": report["checkpoint"]["backend"], "nfe": report["nfe"],
         "sampler": report["sampler"], "episodes": s["episodes"], "success_rate": s["success_rate"],
         "success_ci95": [round(lo, 3), round(hi, 3)], "phase_reached_rate": s["phase_reached_rate"],
         "time_to_success_s_mean": s["time_to_success_s"]["mean"], "latency_ms_median": s["latency_ms"]["median"],

@@ -80,7 +80,7 @@ def tiny_dataset(tmp_path, sim_spec_dict):
     return write_dataset(tmp_path / "tiny.hdf5", spec), spec
 
 
-@pytest.fixture()
+@pytest.fixture(scope="session")
 def learn():
     """The helpers above as a fixture (test modules cannot import conftest under --import-mode=importlib)."""
     from types import SimpleNamespace

@@ -48,6 +48,7 @@ class EvalConfig:
     tick_offset_s: float = 0.002  # the policy ticks one control cycle after each grid tick: all streams are in
     max_episode_s: float = 30.0
     success_hold_s: float = 0.5  # an episode ends this long after the mug came to hang on the peg
+    backend: str = "auto"  # eager | onnx | int8 | auto: the fastest that passed the int8 gate (policy/policy.py)
     workers: int = 1  # episodes evaluated in parallel processes
     threads: int = 1  # torch threads per worker process
     transport_every: int = 1  # transport cost / straightness of every n-th chunk (0: never)
@@ -76,6 +77,8 @@ class EvalConfig:
             raise ConfigError("tick_offset_s", f"must be in [0, 0.05) s, got {self.tick_offset_s}")
         if not self.max_episode_s > 0:
             raise ConfigError("max_episode_s", f"must be > 0, got {self.max_episode_s}")
+        if self.backend not in ("auto", "eager", "onnx", "int8"):
+            raise ConfigError("backend", f"must be auto, eager, onnx or int8, got {self.backend!r}")
         if self.workers < 1 or self.threads < 1:
             raise ConfigError("workers", f"workers and threads must be >= 1, got {self.workers}, {self.threads}")
         if self.replan_lead_s is not None and self.replan_lead_s < 0:

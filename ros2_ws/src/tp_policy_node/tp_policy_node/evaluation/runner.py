@@ -35,22 +35,23 @@ from tp_wam_bridge.sim.config import SimCellConfig
 from tp_wam_bridge.sim.scene import PHASES
 
 
-def load_policy(ckpt, spec: CellSpec, threads: int = 1):
-    """The checkpoint as a Policy for `spec` (CheckpointError naming any mismatch)."""
+def load_policy(ckpt, spec: CellSpec, threads: int = 1, backend: str = "auto"):
+    """The checkpoint as a Policy for `spec` (CheckpointError naming any mismatch) on `backend`
+    (eager | onnx | int8 | auto: policy/policy.py)."""
     import torch
 
     from tp_policy_node.policy.policy import Policy
 
     torch.set_num_threads(threads)
-    return Policy.from_checkpoint(ckpt, device="cpu", expected_spec=spec, threads=threads)
+    return Policy.from_checkpoint(ckpt, device="cpu", expected_spec=spec, threads=threads, backend=backend)
 
 
 # ------------------------------------------------------------------------------------------ worker processes
 _WORKER: dict = {}
 
 
-def _init_worker(ckpt: str, spec: CellSpec, threads: int) -> None:
-    _WORKER["policy"] = load_policy(ckpt, spec, threads)
+def _init_worker(ckpt: str, spec: CellSpec, threads: int, backend: str) -> None:
+    _WORKER["policy"] = load_policy(ckpt, spec, threads, backend)
     _WORKER["spec"] = spec
 
 
@@ -75,7 +76,7 @@ def run_episodes(ckpt, spec: CellSpec, config: EvalConfig, sim_config: SimCellCo
     results: list[EpisodeResult] = []
     if config.workers <= 1:
         if policy is None:
-            policy = load_policy(ckpt, spec, config.threads)
+            policy = load_policy(ckpt, spec, config.threads, config.backend)
         _WORKER.update(policy=policy, spec=spec)
         for job in jobs:
             results.append(_run_job(job))
@@ -84,7 +85,7 @@ def run_episodes(ckpt, spec: CellSpec, config: EvalConfig, sim_config: SimCellCo
         return results
     ctx = mp.get_context("spawn")  # torch's thread pools do not survive fork
     with ProcessPoolExecutor(max_workers=min(config.workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
-                             initargs=(str(ckpt), spec, config.threads)) as pool:
+                             initargs=(str(ckpt), spec, config.threads, config.backend)) as pool:
         futures = [pool.submit(_run_job, job) for job in jobs]
         for fut in futures:
             results.append(fut.result())
@@ -190,7 +191,8 @@ def evaluate(
     Raises CheckpointError for a checkpoint that does not fit the cell and HeldOutError for seeds it saw.
     """
     spec, sim_config, bridge_config = resolve_cell(spec, sim_config, bridge_config)
-    policy = policy or load_policy(ckpt, spec, config.threads)  # refuses a mismatching checkpoint up front
+    # Refuses a mismatching checkpoint up front; builds the int8 export once here, before any worker loads it.
+    policy = policy or load_policy(ckpt, spec, config.threads, config.backend)
     seeds = config.episode_seeds()
     seed_check = check_held_out(seeds, checkpoint_demo_seeds(policy.meta), config.allow_demo_seeds)
     out = Path(out_dir) if out_dir is not None else None
@@ -205,6 +207,8 @@ def evaluate(
         "preset": (meta.get("train") or {}).get("preset"),
         "parameters": meta.get("parameter_counts"),
         "dataset": (meta.get("dataset") or {}).get("path"),
+        "backend": policy.backend,
+        "backend_reason": policy.backend_reason,
     }
     report = episodes_report(
         checkpoint, config, sim_config, bridge_config,

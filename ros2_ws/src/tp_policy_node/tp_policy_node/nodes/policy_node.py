@@ -118,7 +118,10 @@ class PolicyNode(LifecycleNode):
             torch.set_num_threads(params.threads)
         cell = load_cell_spec(params.spec) if params.spec else None
         # With a cell spec given, a checkpoint that does not fit it is refused, naming the difference.
-        self.policy = Policy.from_checkpoint(params.ckpt, device=device, expected_spec=cell)
+        self.policy = Policy.from_checkpoint(params.ckpt, device=device, expected_spec=cell, backend=params.backend,
+                                             threads=params.threads or None)
+        self.get_logger().info(f"backend {self.policy.backend} ({params.backend} asked): {self.policy.backend_reason}"
+                               if self.policy.backend_reason else f"backend {self.policy.backend}")
         spec = self.policy.spec or cell
         if spec is None:
             raise ConfigError("spec", "the checkpoint carries no cell spec (trained on a Robomimic file): "

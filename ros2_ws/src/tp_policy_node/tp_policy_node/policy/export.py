@@ -91,6 +91,14 @@ class ExportConfig:
     seed: int = 0  # window choice and the gate's noise
     reduce_range: bool = True  # 7-bit weights: no int16 saturation in AVX2's u8 x s8 kernels (see module doc)
     quantize_encoder: bool = True
+    # The gate's bound, in normalized units (1 = one spread). Loosening it is the user's explicit, recorded choice.
+    gate_fraction: float = GATE_FRACTION
+
+    def validate(self) -> None:
+        if not 0 < self.gate_fraction < 1:
+            raise ValueError(f"gate_fraction must be in (0, 1), got {self.gate_fraction}")
+        if self.calib_windows < 1 or self.gate_windows < 1:
+            raise ValueError("calib_windows and gate_windows must be >= 1")
 
 
 class ExportError(RuntimeError):
@@ -215,10 +223,12 @@ def sample_chunks(model: PolicyModel, batch: dict, nfe: int, seed: int, body=Non
     return result.sample.double().numpy()
 
 
-def chunk_gate(reference: dict[int, np.ndarray], candidate: dict[int, np.ndarray]) -> dict:
+def chunk_gate(reference: dict[int, np.ndarray], candidate: dict[int, np.ndarray],
+               fraction: float | None = None) -> dict:
     """Per NFE and dimension, the 95th percentile over windows and rows of |candidate - reference| (normalized);
-    passed when every one is <= GATE_FRACTION."""
-    out = {"fraction": GATE_FRACTION, "percentile": GATE_PERCENTILE, "p95_by_nfe": {}, "passed": True}
+    passed when every one is <= fraction (default GATE_FRACTION)."""
+    fraction = GATE_FRACTION if fraction is None else fraction
+    out = {"fraction": fraction, "percentile": GATE_PERCENTILE, "p95_by_nfe": {}, "passed": True}
     worst = 0.0
     for nfe, ref in reference.items():
         err = np.abs(candidate[nfe] - ref).reshape(-1, ref.shape[-1])
@@ -226,7 +236,7 @@ def chunk_gate(reference: dict[int, np.ndarray], candidate: dict[int, np.ndarray
         out["p95_by_nfe"][str(nfe)] = [float(v) for v in p95]
         worst = max(worst, float(p95.max()))
     out["worst_p95"] = worst
-    out["passed"] = bool(worst <= GATE_FRACTION)
+    out["passed"] = bool(worst <= fraction)
     return out
 
 
@@ -266,6 +276,7 @@ def build_export(model: PolicyModel, meta: dict, state_norm, low_norm, weights_d
     from tp_policy_node.policy.runtime import OnnxImageEncoder, OnnxUnetBody
 
     cfg = config or ExportConfig()
+    cfg.validate()
     start = time.perf_counter()
     model = model.eval()
     train_set, valid_set, provenance = dataset_windows(meta, model, state_norm, low_norm, data_path)
@@ -287,25 +298,29 @@ def build_export(model: PolicyModel, meta: dict, state_norm, low_norm, weights_d
                                            model_bytes=files[encoder_file(cam)])
                      for cam in model.encoder.cameras if encoder_file(cam) in files}
     reference = {n: sample_chunks(model, gate, n, cfg.seed) for n in GATE_NFE}
+    # Fastest first: the U-Net is ~80 % of the paper preset's step, the encoders ~20 % (docs/benchmarks.md).
     candidates = []
     if encoders_int8:
-        candidates.append(("int8 U-Net + int8 encoders", {"unet": "int8", "encoders": "int8"}, encoders_int8))
-    candidates.append(("int8 U-Net + fp32 encoders", {"unet": "int8", "encoders": "fp32"}, None))
+        candidates.append(("int8 U-Net + int8 encoders", {"unet": "int8", "encoders": "int8"}, body, encoders_int8))
+    candidates.append(("int8 U-Net + fp32 encoders", {"unet": "int8", "encoders": "fp32"}, body, None))
+    if encoders_int8:
+        candidates.append(("fp32 U-Net + int8 encoders", {"unet": "fp32", "encoders": "int8"}, None, encoders_int8))
     gates, selected = [], None
-    for label, parts, encoders in candidates:
-        got = {n: sample_chunks(model, gate, n, cfg.seed, body=body, encoders=encoders) for n in GATE_NFE}
-        result = {"candidate": label, "parts": parts, **chunk_gate(reference, got)}
+    for label, parts, cand_body, cand_encoders in candidates:
+        got = {n: sample_chunks(model, gate, n, cfg.seed, body=cand_body, encoders=cand_encoders) for n in GATE_NFE}
+        result = {"candidate": label, "parts": parts, **chunk_gate(reference, got, cfg.gate_fraction)}
         gates.append(result)
         if result["passed"]:
             selected = parts
             break
-    if selected is not None and selected["encoders"] != "int8":
-        files = {k: v for k, v in files.items() if k == BODY_INT8}
     if selected is None:
         files = {}
-        reason = "; ".join(f"{g['candidate']}: 95th-percentile error {g['worst_p95']:.4f} > {GATE_FRACTION}"
+        reason = "; ".join(f"{g['candidate']}: 95th-percentile error {g['worst_p95']:.4f} > {cfg.gate_fraction}"
                            for g in gates)
     else:
+        keep = ({BODY_INT8} if selected["unet"] == "int8" else set()) | (
+            {encoder_file(c) for c in model.encoder.cameras} if selected["encoders"] == "int8" else set())
+        files = {k: v for k, v in files.items() if k in keep}
         reason = ""
     record = {
         "format": EXPORT_FORMAT,
@@ -319,7 +334,7 @@ def build_export(model: PolicyModel, meta: dict, state_norm, low_norm, weights_d
                          "activations": "uint8 per tensor, min/max calibrated", "reduce_range": cfg.reduce_range},
         "calibration": {**provenance, "calib_windows": len(calib["x0"]), "gate_windows": len(gate["x0"]),
                         "body_feeds": len(body_feeds), "nfe": list(CALIBRATION_NFE), "seed": cfg.seed},
-        "gate": {"nfe": list(GATE_NFE), "fraction": GATE_FRACTION, "percentile": GATE_PERCENTILE,
+        "gate": {"nfe": list(GATE_NFE), "fraction": cfg.gate_fraction, "percentile": GATE_PERCENTILE,
                  "candidates": gates},
         "int8": {"passed": selected is not None, "parts": selected, "reason": reason},
         "files": sorted(files),
@@ -375,14 +390,15 @@ def load_int8_graphs(ckpt_dir: Path, record: dict) -> dict[str, bytes]:
 
 
 def resolve_int8(ckpt_dir: Path, weights: Path, model: PolicyModel, meta: dict, state_norm, low_norm,
-                 threads: int | None = None, data_path: str | None = None) -> tuple[dict[str, bytes] | None, str]:
+                 threads: int | None = None, data_path: str | None = None,
+                 config: ExportConfig | None = None) -> tuple[dict[str, bytes] | None, str]:
     """The int8 graphs to run (None: run fp32) and why, building and writing the export when it is not current."""
     record, why = read_export(ckpt_dir, weights)
     files = None
     if record is None:
         try:
-            record, files = build_export(model, meta, state_norm, low_norm, weights_sha256(weights), None, data_path,
-                                         threads)
+            record, files = build_export(model, meta, state_norm, low_norm, weights_sha256(weights), config,
+                                         data_path, threads)
         except Exception as exc:  # noqa: BLE001 - any failure of the export means fp32, said with its reason
             return None, f"the int8 export could not be built ({why}): {type(exc).__name__}: {exc}"
         try:
@@ -393,6 +409,6 @@ def resolve_int8(ckpt_dir: Path, weights: Path, model: PolicyModel, meta: dict, 
         return None, f"int8 failed the accuracy gate: {record['int8']['reason']}"
     parts = record["int8"]["parts"]
     worst = next(g["worst_p95"] for g in record["gate"]["candidates"] if g["passed"])
-    reason = (f"int8 U-Net, {parts['encoders']} encoders: gate passed (worst 95th-percentile error {worst:.4f} "
-              f"<= {GATE_FRACTION} at NFE {', '.join(map(str, GATE_NFE))})")
+    reason = (f"{parts['unet']} U-Net, {parts['encoders']} encoders: gate passed (worst 95th-percentile error "
+              f"{worst:.4f} <= {record['gate']['fraction']} at NFE {', '.join(map(str, GATE_NFE))})")
     return (files if files is not None else load_int8_graphs(ckpt_dir, record)), reason

@@ -112,10 +112,9 @@ class Policy:
             for cam, enc in model.encoder.image_encoders.items():
                 self._image_encoders[cam] = OnnxImageEncoder(enc, model.encoder.crop_hw[cam], threads,
                                                              model_bytes=graphs.get(encoder_file(cam)))
-            if backend == "int8":
-                self.precision = {"unet": "int8" if BODY_INT8 in graphs else "fp32",
-                                  "encoders": "int8" if all(encoder_file(c) in graphs for c in model.encoder.cameras)
-                                  and model.encoder.cameras else "fp32"}
+            cams = model.encoder.cameras
+            self.precision = {"unet": "int8" if BODY_INT8 in graphs else "fp32",
+                              "encoders": "int8" if cams and all(encoder_file(c) in graphs for c in cams) else "fp32"}
 
     # ------------------------------------------------------------------ loading
     @classmethod

@@ -16,6 +16,9 @@ from tp_wam_bridge.cell_spec import CellSpec
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.serve.params import param
 
+# The policy's inference backends (policy/policy.py; the same names as evaluate.py's and bench_policy.py's).
+BACKENDS = ("auto", "eager", "onnx", "int8")
+
 # Samplers the methods offer ('' = the method's own default: ode for temporal and cfm, ddpm for ddpm).
 SAMPLERS = ("", "ode", "sde", "heun", "ddpm", "ddim")
 
@@ -24,6 +27,8 @@ SAMPLERS = ("", "ode", "sde", "heun", "ddpm", "ddim")
 class PolicyNodeParams:
     ckpt: str = param("", "checkpoint directory or run directory (required)")
     device: str = param("cpu", "torch device: cpu, cuda, cuda:N or auto")
+    backend: str = param("auto", "eager | onnx | int8 | auto (the fastest that passed the checkpoint's int8 "
+                         "accuracy gate, else onnx fp32; eager on a GPU)")
     threads: int = param(0, "torch CPU threads (0 = torch's default; 1 leaves the other cores to the bridge)",
                          min=0, max=256)
     nfe: int = param(10, "integration steps per chunk", min=1, max=1000, dynamic=True)
@@ -42,6 +47,8 @@ class PolicyNodeParams:
     warn_period_s: float = param(2.0, "at most one warning per problem and period [s]", min=0.0, max=3600.0)
 
     def validate(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError("backend", f"{self.backend!r} is not one of {list(BACKENDS)}")
         if self.sampler not in SAMPLERS:
             raise ConfigError("sampler", f"{self.sampler!r} is not one of {list(SAMPLERS)}")
         dev = self.device
