@@ -30,20 +30,22 @@ def main(argv=None) -> int:
     p.add_argument("--calib-windows", type=int, default=ExportConfig.calib_windows)
     p.add_argument("--gate-windows", type=int, default=ExportConfig.gate_windows)
     p.add_argument("--no-encoder", action="store_true", help="quantize the U-Net only")
+    p.add_argument("--gate-fraction", type=float, default=GATE_FRACTION,
+                   help=f"the gate's bound in normalized units (default {GATE_FRACTION}); a looser one is recorded")
     p.add_argument("--threads", type=int, help="ONNX Runtime threads for the gate")
     p.add_argument("--force", action="store_true", help="rebuild even if the export is current")
     args = p.parse_args(argv)
     config = ExportConfig(calib_windows=args.calib_windows, gate_windows=args.gate_windows,
-                          quantize_encoder=not args.no_encoder)
+                          quantize_encoder=not args.no_encoder, gate_fraction=args.gate_fraction)
     try:
         record = export_policy(args.ckpt, args.data, config, args.threads, force=args.force)
-    except (CheckpointError, ExportError) as exc:
+    except (CheckpointError, ExportError, ValueError) as exc:
         print(f"export_policy.py: {exc}", file=sys.stderr)
         return 2
     for gate in record["gate"]["candidates"]:
         worst = {n: max(v) for n, v in gate["p95_by_nfe"].items()}
         print(f"{gate['candidate']}: worst 95th-percentile error per NFE "
-              f"{json.dumps({n: round(v, 5) for n, v in worst.items()})} (gate {GATE_FRACTION}): "
+              f"{json.dumps({n: round(v, 5) for n, v in worst.items()})} (gate {gate['fraction']}): "
               f"{'PASSED' if gate['passed'] else 'failed'}")
     int8 = record["int8"]
     print(json.dumps({"export": str(export_dir(_ckpt_dir(args.ckpt))), "weights_sha256": record["weights_sha256"],

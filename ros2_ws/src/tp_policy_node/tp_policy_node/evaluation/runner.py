@@ -35,7 +35,7 @@ from tp_wam_bridge.sim.config import SimCellConfig
 from tp_wam_bridge.sim.scene import PHASES
 
 
-def load_policy(ckpt, spec: CellSpec, threads: int = 1, backend: str = "auto"):
+def load_policy(ckpt, spec: CellSpec, threads: int = 1, backend: str = "eager"):
     """The checkpoint as a Policy for `spec` (CheckpointError naming any mismatch) on `backend`
     (eager | onnx | int8 | auto: policy/policy.py)."""
     import torch

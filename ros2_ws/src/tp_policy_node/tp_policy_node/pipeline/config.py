@@ -144,7 +144,8 @@ def quick_config() -> MainJobConfig:
         demos=DemosConfig(episodes=3),
         replay_episodes=1,
         training=TrainingConfig(steps=30, batch_size=16, set={"val_every": 30, "ckpt_every": 30, "log_every": 5}),
-        eval=dataclasses.replace(EvalConfig(latency="cpu"), max_episode_s=4.0,
+        # backend eager: the CI variant checks the pipeline, not inference speed, and skips the int8 export.
+        eval=dataclasses.replace(EvalConfig(latency="cpu", backend="eager"), max_episode_s=4.0,
                                  contact_sheet_times_s=(0.0, 1.0, 2.0, 3.0)),
         runs=(
             EvalRun("temporal", 10, 2, videos=(0,), contact_sheet=True),

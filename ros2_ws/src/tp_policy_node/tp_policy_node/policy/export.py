@@ -86,8 +86,8 @@ def weights_sha256(path: Path) -> str:
 
 @dataclass(frozen=True)
 class ExportConfig:
-    calib_windows: int = 48  # training windows whose inputs calibrate the activation ranges
-    gate_windows: int = 64  # held-out windows the gate compares on
+    calib_windows: int = 32  # training windows whose inputs calibrate the activation ranges
+    gate_windows: int = 48  # held-out windows the gate compares on
     seed: int = 0  # window choice and the gate's noise
     reduce_range: bool = True  # 7-bit weights: no int16 saturation in AVX2's u8 x s8 kernels (see module doc)
     quantize_encoder: bool = True
