@@ -172,3 +172,30 @@ def test_unknown_backend_is_refused(run):
     with pytest.raises(ValueError, match="unknown policy backend 'fast'.*eager"):
         Policy.from_checkpoint(run_dir, backend="fast")
     assert encoder_file("front") == "encoder.front.int8.onnx"
+
+
+def test_the_node_and_evaluate_take_the_backend_parameter():
+    import importlib.util
+    from pathlib import Path
+
+    from tp_policy_node.evaluation.config import EvalConfig
+    from tp_policy_node.policy.export import BACKENDS
+    from tp_policy_node.serve.params import BACKENDS as NODE_BACKENDS
+    from tp_policy_node.serve.params import PolicyNodeParams
+    from tp_wam_bridge.config_io import ConfigError, from_dict
+    from tp_wam_bridge.serve.params import params_from_values
+
+    assert NODE_BACKENDS == BACKENDS
+    assert params_from_values(PolicyNodeParams, {}).backend == "auto"
+    assert params_from_values(PolicyNodeParams, {"backend": "int8"}).backend == "int8"
+    with pytest.raises(ConfigError, match="backend"):
+        params_from_values(PolicyNodeParams, {"backend": "fast"})
+    assert EvalConfig().backend == "auto"
+    with pytest.raises(ConfigError, match="backend"):
+        from_dict(EvalConfig, {"backend": "fast"})
+    tool = Path(__file__).resolve().parents[2] / "tools" / "evaluate.py"
+    spec = importlib.util.spec_from_file_location("evaluate_tool", tool)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    args = module.parse_args(["--ckpt", "x", "--backend", "onnx"])
+    assert module.build_config(args).backend == "onnx"
