@@ -64,9 +64,12 @@ def ckpt_of(run_dir):
     return Policy.from_checkpoint(run_dir).checkpoint_dir
 
 
+SMALL = ExportConfig(calib_windows=16, gate_windows=24)
+
+
 def test_export_writes_gated_graphs_with_the_weights_hash(run):
     run_dir, data = run
-    record = export_policy(run_dir)
+    record = export_policy(run_dir, config=SMALL)
     ckpt = ckpt_of(run_dir)
     folder = ckpt / EXPORT_DIR
     assert json.loads((folder / EXPORT_JSON).read_text()) == record
@@ -90,13 +93,14 @@ def test_export_writes_gated_graphs_with_the_weights_hash(run):
     for name in record["files"]:
         assert (folder / name).read_bytes()[:2] != b"\x80\x04"  # ONNX protobufs, never pickles
     assert not list(ckpt.glob(".export.*"))  # no temporary folder left behind
-    assert export_policy(run_dir)["created_utc"] == record["created_utc"]  # current: not rebuilt
+    assert export_policy(run_dir, config=SMALL)["created_utc"] == record["created_utc"]  # current: not rebuilt
 
 
 def test_int8_backend_runs_the_gated_graphs_and_auto_selects_them(run):
     run_dir, data = run
     # A bound the int8 U-Net and encoders of this barely trained net pass (the user's explicit, recorded choice).
-    record = export_policy(run_dir, config=ExportConfig(gate_fraction=0.5), force=True)
+    record = export_policy(run_dir, config=ExportConfig(calib_windows=16, gate_windows=24, gate_fraction=0.5),
+                           force=True)
     assert record["int8"]["parts"] == {"unet": "int8", "encoders": "int8"} and record["gate"]["fraction"] == 0.5
     eager = Policy.from_checkpoint(run_dir, backend="eager")
     int8 = Policy.from_checkpoint(run_dir, backend="int8")
@@ -118,7 +122,7 @@ def test_int8_backend_runs_the_gated_graphs_and_auto_selects_them(run):
 
 def test_changed_weights_rebuild_the_export(run):
     run_dir, _ = run
-    first = export_policy(run_dir)
+    first = export_policy(run_dir, config=SMALL)
     ckpt = ckpt_of(run_dir)
     tensors = safetensors.torch.load_file(str(ckpt / WEIGHTS_FILE))
     name = next(k for k in tensors if k.endswith("final_proj.weight"))
@@ -134,7 +138,7 @@ def test_changed_weights_rebuild_the_export(run):
 
 def test_a_failed_gate_falls_back_to_fp32_with_a_logged_reason(run, caplog):
     run_dir, _ = run
-    export_policy(run_dir, config=ExportConfig(gate_fraction=1e-9))  # no int8 graph is that exact
+    export_policy(run_dir, config=ExportConfig(calib_windows=16, gate_windows=24, gate_fraction=1e-9))  # none is exact
     with caplog.at_level(logging.WARNING):
         policy = Policy.from_checkpoint(run_dir, backend="int8")
     assert policy.backend == "onnx" and policy.precision == {"unet": "fp32", "encoders": "fp32"}

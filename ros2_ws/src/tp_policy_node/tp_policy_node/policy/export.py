@@ -15,17 +15,19 @@ weights.safetensors differs from the one it records. The graphs are ONNX protobu
 is ever unpickled.
 
 Quantization (ONNX Runtime's static quantization, QDQ format): weights int8 symmetric per output channel with
-7-bit range (`reduce_range`: on AVX2 without VNNI, MLAS's u8 x s8 kernel sums pairs of products in int16
-(VPMADDUBSW), which saturates with full 8-bit weights: measured 20 % output error against 4 % with reduce_range
-off/u8 weights), activations uint8 per tensor, their ranges calibrated (min/max) on real inputs: the training
-split's windows, the U-Net's inputs recorded along the sampler's own integration at 1, 2, 4 and 10 NFE, the
-ResNets' inputs the windows' centre-cropped frames. GroupNorm, Mish, FiLM and the spatial softmax stay fp32.
+a 7-bit range (`reduce_range`: on AVX2 without VNNI, MLAS's u8 x s8 kernel adds pairs of products in int16
+(VPMADDUBSW), which saturates with full-range weights: measured 22 % instead of 7.8 % chunk error on the trained
+cpu-preset checkpoint), activations uint8 per tensor, their ranges calibrated (min/max) on real inputs: the
+training demos' windows; the U-Net's inputs recorded along the sampler's own integration at 1, 2, 4 and 10 NFE,
+the ResNets' inputs the windows' centre-cropped frames. GroupNorm, Mish, FiLM and the spatial softmax stay fp32.
 
 The gate (`chunk_gate`): on held-out windows (the checkpoint's validation demos), the candidate's normalized chunk
-differs from the fp32 eager chunk by at most GATE_FRACTION (1 %) of each dimension's normalized spread at the
-95th percentile, at every NFE of GATE_NFE (1 and 10), with the same noise (same generator seed). Candidates, fastest
-first: int8 U-Net + int8 encoders, then int8 U-Net + fp32 encoders; the first that passes is selected. When none
-passes, backend int8 runs the fp32 ONNX graphs and says why (`resolve_backend`).
+differs from the fp32 eager chunk by at most `gate_fraction` (1 %) of each dimension's normalized spread at the
+95th percentile, at every NFE of GATE_NFE (1 and 10), with the same noise (same generator seed). Candidates,
+fastest first: int8 U-Net + int8 encoders, int8 U-Net + fp32 encoders, fp32 U-Net + int8 encoders; the first that
+passes is selected and only its graphs are kept. When none passes, backend int8 runs the fp32 ONNX graphs and
+says why (`resolve_int8`). Measured on the trained cpu-preset checkpoint (docs/benchmarks.md): the int8 U-Net
+misses the gate (6.6 % at 1 NFE, 3.4 % at 10), the int8 encoders pass (0.33 %).
 """
 
 from __future__ import annotations
