@@ -120,8 +120,10 @@ class PolicyNode(LifecycleNode):
         # With a cell spec given, a checkpoint that does not fit it is refused, naming the difference.
         self.policy = Policy.from_checkpoint(params.ckpt, device=device, expected_spec=cell, backend=params.backend,
                                              threads=params.threads or None)
-        self.get_logger().info(f"backend {self.policy.backend} ({params.backend} asked): {self.policy.backend_reason}"
-                               if self.policy.backend_reason else f"backend {self.policy.backend}")
+        fell_back = params.backend in ("auto", "int8") and self.policy.backend == "onnx"  # int8 unusable: say why
+        (self.get_logger().warning if fell_back else self.get_logger().info)(
+            f"backend {self.policy.backend} ({params.backend} asked)"
+            + (f": {self.policy.backend_reason}" if self.policy.backend_reason else ""))
         spec = self.policy.spec or cell
         if spec is None:
             raise ConfigError("spec", "the checkpoint carries no cell spec (trained on a Robomimic file): "

@@ -14,8 +14,8 @@ recorded (`latency_summary`). `backend` (the policy parameter of the node, evalu
 - `int8`: ONNX Runtime with the checkpoint's gated int8 graphs (policy/export.py: built into `<ckpt>/export/` at
   load or by tools/export_policy.py, rebuilt when the weights change); a checkpoint whose int8 export cannot be
   built or fails the accuracy gate runs `onnx` instead, with the reason logged and kept in `backend_reason`;
-- `auto` (from_checkpoint's default): the fastest that passes the gate, i.e. `int8` if it passed, else `onnx`
-  (`eager` on a GPU).
+- `auto` (the default of the node and evaluate.py): the fastest that passes the gate, i.e. `int8` if it passed,
+  else `onnx` (`eager` on a GPU).
 `torch` and `onnxruntime` are accepted as the old names of `eager` and `onnx`.
 """
 
