@@ -82,12 +82,14 @@ def main(argv=None) -> int:
     p.add_argument("--noise-scale", type=float)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--backend", default="eager", choices=["auto", "eager", "onnx", "int8"],
+                   help="inference backend (default eager: the fp32 reference; int8 = the checkpoint's gated export)")
     p.add_argument("--no-fk", action="store_true", help="skip end-effector metrics")
     args = p.parse_args(argv)
     if not args.ckpt:
         return coupling_only(args.data)
     try:
-        policy = Policy.from_checkpoint(args.ckpt, device=args.device)
+        policy = Policy.from_checkpoint(args.ckpt, device=args.device, backend=args.backend)
         with DatasetFile(args.data) as ds:
             if ds.spec is not None:
                 problems = policy.layout.mismatch(DataLayout.from_spec(ds.spec))
