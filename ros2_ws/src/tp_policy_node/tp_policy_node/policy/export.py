@@ -48,6 +48,7 @@ import torch
 
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.runtime import image_encoder_onnx, unet_body_onnx
+from tp_wam_bridge.config_io import default_permissions
 
 log = logging.getLogger(__name__)
 
@@ -356,6 +357,7 @@ def write_export(ckpt_dir: Path, record: dict, files: dict[str, bytes]) -> Path:
         for f in tmp.iterdir():
             with open(f, "rb") as fh:
                 os.fsync(fh.fileno())
+        default_permissions(tmp)
         old = None
         if target.exists():
             old = target.parent / f".{EXPORT_DIR}.old-{os.getpid()}-{time.monotonic_ns()}"
