@@ -208,19 +208,26 @@ def quantize_graph(fp32: bytes, feeds: list[dict], workdir: Path, reduce_range: 
 
 # ------------------------------------------------------------------------------------------ the gate
 @torch.no_grad()
-def sample_chunks(model: PolicyModel, batch: dict, nfe: int, seed: int, body=None, encoders=None) -> np.ndarray:
-    """Normalized chunks (B, H, D) of a batch of windows, with the given body / per-camera encoders (None: eager)."""
+def encode_windows(model: PolicyModel, batch: dict, encoders=None) -> torch.Tensor | None:
+    """The conditioning vectors of a batch of windows, with the given per-camera encoders (None: eager)."""
+    if not encoders:
+        return model.encode(batch)
+    enc = model.encoder
+    feats = {}
+    for cam in enc.cameras:
+        frames = batch["images"][cam]
+        fn = encoders.get(cam, enc.image_encoders[cam])
+        feats[cam] = fn(enc.prepare_frames(cam, frames)).reshape(frames.shape[0], frames.shape[1], -1)
+    return enc.assemble(feats, batch.get("low_dim"), model.state_cond(batch))
+
+
+@torch.no_grad()
+def sample_chunks(model: PolicyModel, batch: dict, nfe: int, seed: int, body=None, encoders=None,
+                  cond: torch.Tensor | None = None) -> np.ndarray:
+    """Normalized chunks (B, H, D) of a batch of windows, with the given body / per-camera encoders (None: eager)
+    or a precomputed conditioning `cond`."""
     x0 = model.source(batch)
-    if encoders:
-        enc = model.encoder
-        feats = {}
-        for cam in enc.cameras:
-            frames = batch["images"][cam]
-            fn = encoders.get(cam, enc.image_encoders[cam])
-            feats[cam] = fn(enc.prepare_frames(cam, frames)).reshape(frames.shape[0], frames.shape[1], -1)
-        cond = enc.assemble(feats, batch.get("low_dim"), model.state_cond(batch))
-    else:
-        cond = model.encode(batch)
+    cond = encode_windows(model, batch, encoders) if cond is None else cond
     field = model.make_field(x0, cond, {}, body=body)
     result = model.method.sample(field, x0, nfe, None, None, torch.Generator().manual_seed(seed))
     return result.sample.double().numpy()
@@ -300,17 +307,19 @@ def build_export(model: PolicyModel, meta: dict, state_norm, low_norm, weights_d
     encoders_int8 = {cam: OnnxImageEncoder(model.encoder.image_encoders[cam], model.encoder.crop_hw[cam], threads,
                                            model_bytes=files[encoder_file(cam)])
                      for cam in model.encoder.cameras if encoder_file(cam) in files}
-    reference = {n: sample_chunks(model, gate, n, cfg.seed) for n in GATE_NFE}
+    cond_fp32 = encode_windows(model, gate)
+    cond_int8 = encode_windows(model, gate, encoders_int8) if encoders_int8 else None
+    reference = {n: sample_chunks(model, gate, n, cfg.seed, cond=cond_fp32) for n in GATE_NFE}
     # Fastest first: the U-Net is ~80 % of the paper preset's step, the encoders ~20 % (docs/benchmarks.md).
     candidates = []
     if encoders_int8:
-        candidates.append(("int8 U-Net + int8 encoders", {"unet": "int8", "encoders": "int8"}, body, encoders_int8))
-    candidates.append(("int8 U-Net + fp32 encoders", {"unet": "int8", "encoders": "fp32"}, body, None))
+        candidates.append(("int8 U-Net + int8 encoders", {"unet": "int8", "encoders": "int8"}, body, cond_int8))
+    candidates.append(("int8 U-Net + fp32 encoders", {"unet": "int8", "encoders": "fp32"}, body, cond_fp32))
     if encoders_int8:
-        candidates.append(("fp32 U-Net + int8 encoders", {"unet": "fp32", "encoders": "int8"}, None, encoders_int8))
+        candidates.append(("fp32 U-Net + int8 encoders", {"unet": "fp32", "encoders": "int8"}, None, cond_int8))
     gates, selected = [], None
-    for label, parts, cand_body, cand_encoders in candidates:
-        got = {n: sample_chunks(model, gate, n, cfg.seed, body=cand_body, encoders=cand_encoders) for n in GATE_NFE}
+    for label, parts, cand_body, cand_cond in candidates:
+        got = {n: sample_chunks(model, gate, n, cfg.seed, body=cand_body, cond=cand_cond) for n in GATE_NFE}
         result = {"candidate": label, "parts": parts, **chunk_gate(reference, got, cfg.gate_fraction)}
         gates.append(result)
         if result["passed"]:
