@@ -22,6 +22,7 @@ from tp_policy_node.policy.export import (
     chunk_gate,
     encoder_file,
     export_policy,
+    graph_digest,
     read_export,
     weights_sha256,
 )
@@ -92,6 +93,7 @@ def test_export_writes_gated_graphs_with_the_weights_hash(run):
     assert set(record["files"]) == expected
     for name in record["files"]:
         assert (folder / name).read_bytes()[:2] != b"\x80\x04"  # ONNX protobufs, never pickles
+        assert graph_digest(folder / name) == record["weights_sha256"]  # each graph names its weights
     assert not list(ckpt.glob(".export.*"))  # no temporary folder left behind
     assert export_policy(run_dir, config=SMALL)["created_utc"] == record["created_utc"]  # current: not rebuilt
 
@@ -102,6 +104,8 @@ def test_int8_backend_runs_the_gated_graphs_and_auto_selects_them(run):
     record = export_policy(run_dir, config=ExportConfig(calib_windows=16, gate_windows=24, gate_fraction=0.5),
                            force=True)
     assert record["int8"]["parts"] == {"unet": "int8", "encoders": "int8"} and record["gate"]["fraction"] == 0.5
+    folder = ckpt_of(run_dir) / EXPORT_DIR
+    assert {graph_digest(folder / n) for n in record["files"]} == {record["weights_sha256"]}
     eager = Policy.from_checkpoint(run_dir, backend="eager")
     int8 = Policy.from_checkpoint(run_dir, backend="int8")
     auto = Policy.from_checkpoint(run_dir, backend="auto")

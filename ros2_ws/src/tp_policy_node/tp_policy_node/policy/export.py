@@ -10,8 +10,9 @@ The safetensors weights stay the source of truth. `<ckpt>/export/` holds what is
 <ckpt>/export/unet_body.int8.onnx     the U-Net's convolutional body (FiLM terms as an input), int8 QDQ
 <ckpt>/export/encoder.<cam>.int8.onnx each camera's ResNet, int8 QDQ (only when the gate keeps it)
 ```
-The folder is written into `.export.<random>.partial` and renamed into place; it is rebuilt whenever the hash of
-weights.safetensors differs from the one it records. The graphs are ONNX protobufs read by ONNX Runtime: nothing
+Each graph also carries that hash in its ONNX metadata (`tp_weights_sha256`). The folder is written into
+`.export.<random>.partial` and renamed into place; it is rebuilt whenever the hash of weights.safetensors differs
+from the one it (or any of its graphs) records. The graphs are ONNX protobufs read by ONNX Runtime: nothing
 is ever unpickled.
 
 Quantization (ONNX Runtime's static quantization, QDQ format): weights int8 symmetric per output channel with
@@ -77,6 +78,25 @@ def canonical_backend(name: str) -> str:
     if name not in BACKENDS:
         raise ValueError(f"unknown policy backend {name!r} (choose from {' | '.join(BACKENDS)})")
     return name
+
+
+HASH_KEY = "tp_weights_sha256"  # ONNX metadata_props entry: each exported graph names the weights it came from
+
+
+def stamp_graph(data: bytes, digest: str) -> bytes:
+    """The graph with the weights' sha256 in its metadata (checked again at load: `read_export`)."""
+    import onnx
+
+    model = onnx.load_from_string(data)
+    onnx.helper.set_model_props(model, {HASH_KEY: digest, "producer": "tp_policy_node.policy.export"})
+    return model.SerializeToString()
+
+
+def graph_digest(path: Path) -> str | None:
+    import onnx
+
+    model = onnx.load(str(path), load_external_data=False)
+    return next((p.value for p in model.metadata_props if p.key == HASH_KEY), None)
 
 
 def weights_sha256(path: Path) -> str:
@@ -271,8 +291,11 @@ def read_export(ckpt_dir: Path, weights_path: Path) -> tuple[dict | None, str]:
         return None, f"{path}: made from other weights (sha256 {str(record.get('weights_sha256'))[:12]}..., " \
                      f"{weights_path.name} is {digest[:12]}...)"
     for name in record.get("files", []):
-        if not (export_dir(ckpt_dir) / name).is_file():
+        graph = export_dir(ckpt_dir) / name
+        if not graph.is_file():
             return None, f"{path}: lists {name}, which is missing"
+        if graph_digest(graph) != digest:
+            return None, f"{graph}: made from other weights than {weights_path.name} (its {HASH_KEY} differs)"
     return record, ""
 
 
@@ -332,7 +355,7 @@ def build_export(model: PolicyModel, meta: dict, state_norm, low_norm, weights_d
     else:
         keep = ({BODY_INT8} if selected["unet"] == "int8" else set()) | (
             {encoder_file(c) for c in model.encoder.cameras} if selected["encoders"] == "int8" else set())
-        files = {k: v for k, v in files.items() if k in keep}
+        files = {k: stamp_graph(v, weights_digest) for k, v in files.items() if k in keep}
         reason = ""
     record = {
         "format": EXPORT_FORMAT,
