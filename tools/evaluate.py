@@ -128,7 +128,7 @@ def main(argv=None) -> int:
     lo, hi = s["success_ci95"]
     print(json.dumps({
         "checkpoint": report["checkpoint"]["path"], "method": report["checkpoint"]["method"],
-        "backend": report["checkpoint"]["backend"], "nfe": report["nfe"],
+        "backend": report["checkpoint"].get("backend"), "nfe": report["nfe"],
         "sampler": report["sampler"], "episodes": s["episodes"], "success_rate": s["success_rate"],
         "success_ci95": [round(lo, 3), round(hi, 3)], "phase_reached_rate": s["phase_reached_rate"],
         "time_to_success_s_mean": s["time_to_success_s"]["mean"], "latency_ms_median": s["latency_ms"]["median"],
