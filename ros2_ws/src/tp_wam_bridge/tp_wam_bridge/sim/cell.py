@@ -1,4 +1,4 @@
-"""The simulated cell: leader and follower WAMs, the BarrettHand, the mug-hang scene and two cameras.
+"""The simulated cell: leader and follower WAMs, the BarrettHand, the task's scene and two cameras.
 
 `SimCell` produces a `CellState` every 2 ms control cycle and consumes a `CellCommand` (cell_io), exactly
 what a hardware backend does, plus the torque the operator's hand applies on the leader. Everything is
@@ -24,7 +24,7 @@ from tp_wam_bridge.sim.arm import ArmDynamics, SimFault
 from tp_wam_bridge.sim.config import ArmSimConfig, SimCellConfig
 from tp_wam_bridge.sim.hand import SimHand
 from tp_wam_bridge.sim.render import CellRenderer, RenderSnapshot
-from tp_wam_bridge.sim.scene import MugHangScene, TaskStatus
+from tp_wam_bridge.sim.scene import TaskScene, TaskStatus
 
 
 def build_models(config: SimCellConfig, spec: CellSpec) -> tuple[ArmModel, ArmModel]:
@@ -49,7 +49,7 @@ class SimCell:
         self.follower = self._arm(self.follower_model, d.follower)
         self.leader = self._arm(self.leader_model, d.leader)
         self.hand = SimHand(config.hand, spec.hand.max_velocity_rad_s)
-        self.scene = MugHangScene(config.scene, config.hand_geometry, config.hand)
+        self.scene = TaskScene(config.scene, config.hand_geometry, config.hand, config.task)
         self.renderer = CellRenderer(spec.cameras, config.render, config.scene, config.hand_geometry)
         self.reset(seed)
 
@@ -114,6 +114,10 @@ class SimCell:
     def applied_hand_command(self) -> HandCommandData:
         return self.hand.command
 
+    @property
+    def task(self) -> str:
+        return self.scene.task
+
     def task_status(self) -> TaskStatus:
         return self.scene.status()
 
@@ -127,8 +131,9 @@ class SimCell:
             hand_q_rad=self.hand.q.copy(),
             mug_pos=s.mug_pos.copy(),
             mug_rot=s.mug_rot.copy(),
-            peg_origin=s.peg_origin,
-            peg_axis=s.peg_axis,
+            peg_origin=s.peg_origin if s.has_tree else None,
+            peg_axis=s.peg_axis if s.has_tree else None,
+            coaster_center=s.coaster_center,
         )
 
     def render(self, camera_name: str, snapshot: RenderSnapshot | None = None) -> np.ndarray:

@@ -31,6 +31,8 @@ MUG_INSIDE = (120, 28, 24)
 HANDLE = (236, 120, 40)
 TREE = (70, 120, 70)
 PEG = (240, 210, 60)
+COASTER = (40, 110, 200)  # blue: unlike anything else on the table
+COASTER_RIM = (20, 60, 130)
 ARM = (200, 200, 206)
 ARM_DARK = (150, 150, 158)
 HAND = (60, 60, 66)
@@ -46,8 +48,9 @@ class RenderSnapshot:
     hand_q_rad: np.ndarray  # spread, f1, f2, f3
     mug_pos: np.ndarray
     mug_rot: np.ndarray
-    peg_origin: np.ndarray
-    peg_axis: np.ndarray
+    peg_origin: np.ndarray | None  # None: no tree in this task's scene
+    peg_axis: np.ndarray | None
+    coaster_center: np.ndarray | None = None  # place: the coaster's centre on the table
 
 
 def look_at(eye, target, up) -> tuple[np.ndarray, np.ndarray]:
@@ -310,8 +313,14 @@ class CellRenderer:
             target = tool_pos + tool_rot @ np.asarray(w.target_m)
             cam.set_pose(*look_at(eye, target, tool_rot @ np.asarray(w.up)))
             image = self._static_image(cam)
+        if snap.coaster_center is not None:
+            # Flat on the table under everything else: painted first, in its own layer.
+            flat = Painter(cam, self.render_config.antialias)
+            self._coaster(flat, snap.coaster_center)
+            flat.paint(image, by_depth=False)
         painter = Painter(cam, self.render_config.antialias)
-        self._tree(painter, snap)
+        if snap.peg_origin is not None:
+            self._tree(painter, snap)
         self._mug(painter, snap)
         self._arm(painter, snap)
         return painter.paint(image)
@@ -360,6 +369,12 @@ class CellRenderer:
         p.polygon(base, (90, 90, 96), Z_UP)
 
     # -------------------------------------------------------------------- dynamic parts
+    def _coaster(self, p: Painter, center: np.ndarray) -> None:
+        r = self.scene_config.place.coaster_radius_m
+        ex, ey = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+        p.polygon(_circle(center + [0, 0, 4e-4], ex, ey, r, 20), COASTER_RIM, Z_UP)
+        p.polygon(_circle(center + [0, 0, 5e-4], ex, ey, 0.8 * r, 20), COASTER, Z_UP)
+
     def _tree(self, p: Painter, snap: RenderSnapshot) -> None:
         t = self.scene_config.tree
         z0 = self.scene_config.table_height_m

@@ -1,4 +1,4 @@
-"""The scripted teleoperator: a simulated human who does the mug-hang task through the LEADER arm.
+"""The scripted teleoperator: a simulated human who does the cell's task (lift, place, hang) through the LEADER arm.
 
 Like a person at the cell, it never commands the follower. It plans the task in the follower's workspace
 (inverse kinematics on the follower model), turns the plan into a leader trajectory (J1-J4 equal, the wrist
@@ -12,9 +12,15 @@ re-plans the hang from the grasp it actually got, and opens the hand only once t
 
 Styles:
 - `ph` (proficient human): one strategy, small timing variation and tremor.
-- `mh` (multi-human): several distinct strategies drawn per episode (high arc vs. direct transport, which
-  side the wrist turns to at the peg, grasp height on the handle, approach offset), more timing variation,
-  pauses and tremor.
+- `mh` (multi-human): several distinct strategies drawn per episode, more timing variation, pauses and tremor.
+  hang: high arc vs. direct transport, which side the wrist turns to at the peg, grasp height on the handle,
+  approach offset. lift: a side vs. an oblique power grasp, lifting straight up vs. up and back toward the
+  robot, approach direction, grasp height, lift height, hold. place: high arc vs. direct transport, backing out
+  vs. rising first after letting go, approach direction and pitch, grasp height, where on the coaster and how
+  low it is let go.
+
+lift and place grasp the mug around its body from its robot-facing side (BodyGraspTolerances), the wrist
+camera on top of the hand; hang grasps the handle's bar from above.
 
 An unreachable plan (IK failure) fails the episode before it starts, with the reason in `failure`.
 """
@@ -141,6 +147,17 @@ class Strategy:
     hang_depth_m: float
     speed_scale: float
     name: str
+    # lift and place (body grasp): the approach's yaw off the line from the robot's base and its pitch below
+    # the horizontal, what the operator does after the grasp and when letting go.
+    approach_yaw_rad: float = 0.0
+    approach_pitch_rad: float = 0.75
+    lift_m: float = 0.15  # lift: mug raised this far; place: carried this far up before crossing
+    lift_back_m: float = 0.0  # lift: also drawn back toward the robot while raising
+    hold_s: float = 0.6  # lift: held this long beyond the task's hold time
+    high_arc_m: float = 0.07  # place: mug bottom above the coaster while crossing
+    coaster_offset_m: tuple[float, float] = (0.0, 0.0)  # place: aim point off the coaster's centre
+    release_height_m: float = 0.008  # place: mug bottom above the table when letting go
+    rise_first: bool = False  # place: after letting go, rise clear of the rim first (else back out first)
 
 
 class ScriptedTeleoperator:
@@ -184,6 +201,11 @@ class ScriptedTeleoperator:
 
     # -------------------------------------------------------------------- strategy
     def _draw_strategy(self) -> Strategy:
+        task = self.cell_config.task
+        if task == "lift":
+            return self._draw_lift_strategy()
+        if task == "place":
+            return self._draw_place_strategy()
         c, r = self.config, self.rng
         if self.style == "ph":
             return Strategy(c.grasp_height_m, False, False, 0.0, c.hang_depth_m,
@@ -199,6 +221,42 @@ class ScriptedTeleoperator:
             hang_depth_m=float(r.uniform(0.045, 0.085)),
             speed_scale=float(r.uniform(0.75, 1.3)),
             name=f"mh-{'arc' if high else 'direct'}-{'flip' if flip else 'near'}",
+        )
+
+    def _draw_lift_strategy(self) -> Strategy:
+        c, r = self.config, self.rng
+        if self.style == "ph":
+            return Strategy(0.06, False, False, 0.0, c.hang_depth_m, float(np.clip(r.normal(1.0, 0.05), 0.9, 1.1)),
+                            "ph")
+        side = bool(r.random() < 0.5)
+        back = bool(r.random() < 0.5)
+        return Strategy(
+            grasp_height_m=float(r.uniform(0.045, 0.075)), high_arc=False, hang_flip=False, approach_offset_m=0.0,
+            hang_depth_m=c.hang_depth_m, speed_scale=float(r.uniform(0.75, 1.3)),
+            name=f"mh-{'side' if side else 'oblique'}-{'back' if back else 'up'}",
+            approach_yaw_rad=float(r.uniform(-0.3, 0.3)),
+            approach_pitch_rad=float(r.uniform(0.68, 0.78) if side else r.uniform(0.86, 1.0)),
+            lift_m=float(r.uniform(0.13, 0.2)), lift_back_m=float(r.uniform(0.04, 0.1)) if back else 0.0,
+            hold_s=float(r.uniform(0.3, 1.2)),
+        )
+
+    def _draw_place_strategy(self) -> Strategy:
+        c, r = self.config, self.rng
+        if self.style == "ph":
+            return Strategy(0.06, False, False, 0.0, c.hang_depth_m, float(np.clip(r.normal(1.0, 0.05), 0.9, 1.1)),
+                            "ph", lift_m=0.10, rise_first=True)
+        high = bool(r.random() < 0.5)
+        rise = bool(r.random() < 0.5)
+        ang, rad = float(r.uniform(0, 2 * np.pi)), float(r.uniform(0.0, 0.012))
+        return Strategy(
+            grasp_height_m=float(r.uniform(0.045, 0.075)), high_arc=high, hang_flip=False, approach_offset_m=0.0,
+            hang_depth_m=c.hang_depth_m, speed_scale=float(r.uniform(0.75, 1.3)),
+            name=f"mh-{'arc' if high else 'direct'}-{'rise' if rise else 'back'}",
+            approach_yaw_rad=float(r.uniform(-0.2, 0.2)), approach_pitch_rad=float(r.uniform(0.72, 1.0)),
+            lift_m=float(r.uniform(0.06, 0.12)),
+            high_arc_m=float(r.uniform(0.14, 0.2) if high else r.uniform(0.05, 0.08)),
+            coaster_offset_m=(rad * np.cos(ang), rad * np.sin(ang)), release_height_m=float(r.uniform(0.003, 0.018)),
+            rise_first=rise,
         )
 
     # -------------------------------------------------------------------- scene geometry (what the human sees)
@@ -281,6 +339,8 @@ class ScriptedTeleoperator:
         raise AssertionError("unreachable")
 
     def _plan_grasp(self, q0: np.ndarray) -> list:
+        if self.cell_config.task != "hang":
+            return self._plan_body_grasp(q0)
         c, st = self.config, self.strategy
         mug_pos, mug_rot = self._mug_pose()
         bar = mug_pos + mug_rot @ np.array([self.cell_config.scene.mug.handle_reach_m, 0.0, st.grasp_height_m])
@@ -297,8 +357,106 @@ class ScriptedTeleoperator:
         segs.append(_Settle("settle over the handle", bar, self._dwell()))
         segs.append(_HandStep("close", self._pause()))
         # Check the rest of the task is reachable with the planned grasp (re-planned after the real grasp).
-        self._plan_hang(q, self._nominal_hand_to_hole(q))
+        self._plan_after_grasp(q, self._nominal_hand_to_hole(q))
         return segs
+
+    # -------------------------------------------------------------------- lift and place: the body grasp
+    def _body_rotation(self, toward_xy: np.ndarray, extra_yaw_rad: float = 0.0) -> np.ndarray:
+        """Approach from the robot's side of `toward_xy`, pitched down, closing across the mug (tool x horizontal),
+        the wrist camera (tool -y) on top."""
+        st = self.strategy
+        a = float(np.arctan2(toward_xy[1], toward_xy[0])) + st.approach_yaw_rad + extra_yaw_rad
+        p = st.approach_pitch_rad
+        d = np.array([np.cos(a) * np.cos(p), np.sin(a) * np.cos(p), -np.sin(p)])
+        ex = np.array([np.sin(a), -np.cos(a), 0.0])
+        return np.column_stack([ex, np.cross(d, ex), d])
+
+    def _plan_body_grasp(self, q0: np.ndarray) -> list:
+        c, st = self.config, self.strategy
+        mug_pos, _ = self._mug_pose()
+        target = mug_pos + np.array([0.0, 0.0, st.grasp_height_m])  # on the mug's axis
+        rot_g = self._body_rotation(mug_pos[:2])
+        # Back along the approach and up: the fingers come around the body from above its side.
+        pre = target - rot_g[:, 2] * 0.8 * c.approach_height_m + np.array([0.0, 0.0, 0.05])
+        p0, r0 = self.follower.fk(q0)
+        start = (p0 + r0 @ self._offset(), r0)
+        segs = []
+        m, q = self._move("approach", q0, start, (pre, rot_g), c.speed_m_s)
+        segs.append(m)
+        m, q = self._move("reach around the mug", q, (pre, rot_g), (target, rot_g), c.fine_speed_m_s)
+        segs.append(m)
+        self._grasp_q = q
+        segs.append(_Settle("settle around the mug", target, self._dwell()))
+        segs.append(_HandStep("close", self._pause()))
+        self._plan_after_grasp(q, self._nominal_hand_to_bottom(q))
+        return segs
+
+    def _nominal_hand_to_bottom(self, q_grasp: np.ndarray) -> np.ndarray:
+        """The mug's bottom centre in the tool frame for a grasp at q_grasp (the human sees it)."""
+        mug_pos, _ = self._mug_pose()
+        pos, rot = self.follower.fk(q_grasp)
+        return rot.T @ (mug_pos - pos)
+
+    def _plan_after_grasp(self, q_grasp: np.ndarray, hand_to_target: np.ndarray) -> list:
+        task = self.cell_config.task
+        if task == "lift":
+            return self._plan_lift(q_grasp)
+        if task == "place":
+            return self._plan_place(q_grasp, hand_to_target)
+        return self._plan_hang(q_grasp, hand_to_target)
+
+    def _plan_lift(self, q: np.ndarray) -> list:
+        c, st = self.config, self.strategy
+        pos_g, rot_g = self.follower.fk(q)
+        grasp_pt = pos_g + rot_g @ self._offset()
+        back = np.array([*grasp_pt[:2], 0.0])
+        back = -back / max(float(np.linalg.norm(back)), 1e-9) * st.lift_back_m
+        up = grasp_pt + np.array([0.0, 0.0, st.lift_m]) + back
+        m, q = self._move("lift", q, (grasp_pt, rot_g), (up, rot_g), c.fine_speed_m_s * 1.5)
+        hold = self.cell_config.scene.lift.hold_s + st.hold_s
+        return [m, _Settle("hold it up", up, hold)]
+
+    def _plan_place(self, q: np.ndarray, bottom_in_tool: np.ndarray) -> list:
+        c, st = self.config, self.strategy
+        sc = self.cell_config.scene
+        pos_g, rot_g = self.follower.fk(q)
+        grasp_pt = pos_g + rot_g @ self._offset()
+        from_grasp = bottom_in_tool - self._offset()  # mug bottom from the grasp point, tool frame
+        mug_pos, _ = self._mug_pose()
+        coaster = np.array([*self.layout.coaster_xy_m, sc.table_height_m]) + np.array([*st.coaster_offset_m, 0.0])
+        turn = float(np.arctan2(coaster[1], coaster[0]) - np.arctan2(mug_pos[1], mug_pos[0]))
+        rot_p = rot_z(turn) @ rot_g  # turned about the vertical only: the mug stays upright
+
+        def grasp_for_bottom(bottom, rot):
+            return bottom - rot @ from_grasp
+
+        lift = grasp_pt + np.array([0.0, 0.0, st.lift_m])
+        above = grasp_for_bottom(coaster + np.array([0.0, 0.0, st.high_arc_m]), rot_p)
+        down = grasp_for_bottom(coaster + np.array([0.0, 0.0, st.release_height_m]), rot_p)
+        segs = []
+        m, q = self._move("lift", q, (grasp_pt, rot_g), (lift, rot_g), c.fine_speed_m_s * 1.5)
+        segs.append(m)
+        m, q = self._move("carry to the coaster", q, (lift, rot_g), (above, rot_p), c.speed_m_s)
+        segs.append(m)
+        m, q = self._move("set down", q, (above, rot_p), (down, rot_p), c.fine_speed_m_s)
+        segs.append(m)
+        segs.append(_Settle("settle on the coaster", down, self._dwell()))
+        segs.append(_HandStep("open", self._pause()))
+        # Backing out goes back along the approach and a little up (straight back runs into the arm's limits).
+        out = -rot_p[:, 2] * 0.7 * c.retreat_m + np.array([0.0, 0.0, 0.5 * c.retreat_m])
+        up = np.array([0.0, 0.0, c.retreat_m])
+        last_error = None
+        for rise in (st.rise_first, not st.rise_first):  # where backing out is out of reach, rise first
+            first, second = (up, out) if rise else (out, up)
+            mid = down + first
+            try:
+                m1, q1 = self._move("rise clear" if rise else "back out", q, (down, rot_p), (mid, rot_p),
+                                    c.fine_speed_m_s * 1.5)
+                m2, _ = self._move("retreat", q1, (mid, rot_p), (mid + second, rot_p), c.speed_m_s)
+                return [*segs, m1, m2]
+            except PlanError as exc:
+                last_error = exc
+        raise last_error
 
     def _nominal_hand_to_hole(self, q_grasp: np.ndarray) -> np.ndarray:
         """The handle hole's centre in the tool frame for a grasp at q_grasp (the human sees it)."""
@@ -429,8 +587,10 @@ class ScriptedTeleoperator:
                 self._finger_hist.clear()
                 self._note(state.t_s, "grasped")
                 try:
-                    hole = self._nominal_hand_to_hole(state.follower.q_rad)
-                    self.segments[self._seg_index + 1:] = self._plan_hang(state.follower.q_rad, hole)
+                    q_now = state.follower.q_rad
+                    seen = (self._nominal_hand_to_hole(q_now) if self.cell_config.task == "hang"
+                            else self._nominal_hand_to_bottom(q_now))
+                    self.segments[self._seg_index + 1:] = self._plan_after_grasp(q_now, seen)
                 except PlanError as exc:
                     self.failure = f"unreachable after the grasp: {exc}"
                     self._note(state.t_s, self.failure)
