@@ -17,6 +17,7 @@ import sys
 
 from tp_policy_node.data.bag_reader import BagError, find_bags
 from tp_policy_node.data.converter import ConverterConfig, convert_bags, format_summary, summary_path
+from tp_policy_node.data.task import TaskMismatchError
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError, load_yaml
 
@@ -50,8 +51,12 @@ def main(argv=None) -> int:
     if args.workers < 1:
         print("error: --workers must be >= 1", file=sys.stderr)
         return 2
-    summary = convert_bags(bags, spec, args.out, config, workers=args.workers, progress=not args.quiet,
-                           strict=args.strict)
+    try:
+        summary = convert_bags(bags, spec, args.out, config, workers=args.workers, progress=not args.quiet,
+                               strict=args.strict)
+    except TaskMismatchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(format_summary(summary))
     print(f"summary: {summary_path(args.out)}")
     return 0 if summary["output"] else 1

@@ -19,6 +19,7 @@ newest checkpoint, half-written artifacts are never read. Exit status: 0 done, 1
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 import time
@@ -30,6 +31,7 @@ from tp_policy_node.pipeline.report import write_report
 from tp_policy_node.pipeline.stages import PipelineError
 from tp_policy_node.train.config import deep_merge
 from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dict
+from tp_wam_bridge.sim.config import DEFAULT_TASK, TASKS, with_task
 
 
 def load_config(args: argparse.Namespace) -> MainJobConfig:
@@ -46,11 +48,15 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output folder (default runs/demo, or runs/demo_quick with --quick)")
     p.add_argument("--config", help="MainJobConfig YAML on top of the full (or --quick) job")
     p.add_argument("--plan", action="store_true", help="print the stages that would run and exit")
+    p.add_argument("--task", help=f"task of the ladder: {', '.join(TASKS)} (default: the config's sim.task, "
+                   f"{DEFAULT_TASK}); changing it redoes the stages that depend on it")
     args = p.parse_args(argv)
     given = argv if argv is not None else sys.argv[1:]
     command = " ".join(shlex.quote(a) for a in ["python", "tools/demo.py", *given])
     try:
         config = load_config(args)
+        if args.task is not None:
+            config = dataclasses.replace(config, sim=with_task(config.sim, args.task))
     except ConfigError as exc:
         print(f"demo.py: config error: {exc}", file=sys.stderr)
         return 2
@@ -63,7 +69,7 @@ def main(argv=None) -> int:
             print(f"finished: {', '.join(job.skipped) or 'nothing'}")
             print("to run:   " + (", ".join(j.name for j in jobs) or "nothing"))
             return 0
-        print(f"main job `{config.name}` into {out} ({config.cores} cores)", flush=True)
+        print(f"main job `{config.name}` on task {config.sim.task} into {out} ({config.cores} cores)", flush=True)
         job.run(report=False)
         report = write_report(job, command)
     except PipelineError as exc:

@@ -34,7 +34,7 @@ from tp_policy_node.evaluation.seeds import HeldOutError
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, save_json, save_yaml
 from tp_wam_bridge.control.config import load_bridge_config
-from tp_wam_bridge.sim.config import SimCellConfig, load_sim_config
+from tp_wam_bridge.sim.config import DEFAULT_TASK, TASKS, SimCellConfig, load_sim_config, with_task
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -59,6 +59,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--config", help="EvalConfig YAML (flags override its values)")
     p.add_argument("--spec", default="cell_sim", help="the simulated cell's spec (default cell_sim)")
     p.add_argument("--sim-config", help="SimCellConfig YAML (default: the built-in cell)")
+    p.add_argument("--task", help=f"task of the ladder to evaluate on: {', '.join(TASKS)} (default: the sim "
+                   f"config's, {DEFAULT_TASK} for the built-in cell); a checkpoint trained on another is refused")
     p.add_argument("--bridge-config", help="BridgeConfig YAML (default: the shipped one)")
     p.add_argument("--out", help="output folder: eval.json, eval_config.yaml, videos/")
     p.add_argument("--json", help="also write the report to this file")
@@ -86,7 +88,7 @@ def main(argv=None) -> int:
     try:
         config = build_config(args)
         spec = load_cell_spec(args.spec)
-        sim_config = load_sim_config(args.sim_config) if args.sim_config else SimCellConfig()
+        sim_config = with_task(load_sim_config(args.sim_config) if args.sim_config else SimCellConfig(), args.task)
         bridge_config = load_bridge_config(args.bridge_config)
     except ConfigError as exc:
         print(f"evaluate.py: config error: {exc}", file=sys.stderr)
@@ -103,7 +105,7 @@ def main(argv=None) -> int:
         if not args.quiet:
             lat = sorted(r.latency_ms)
             med = lat[len(lat) // 2] if lat else float("nan")
-            print(f"[{done}/{total}] seed {r.seed}: {'SUCCESS' if r.success else 'fail   '} phase {r.phase:8s} "
+            print(f"[{done}/{total}] seed {r.seed}: {'SUCCESS' if r.success else 'fail   '} phase {r.phase:12s} "
                   f"{r.duration_s:5.1f} s sim, {r.chunks} chunks, latency median {med:.0f} ms, {r.end_reason}",
                   flush=True)
 
@@ -124,7 +126,8 @@ def main(argv=None) -> int:
     s = report["summary"]
     lo, hi = s["success_ci95"]
     print(json.dumps({
-        "checkpoint": report["checkpoint"]["path"], "method": report["checkpoint"]["method"], "nfe": report["nfe"],
+        "checkpoint": report["checkpoint"]["path"], "method": report["checkpoint"]["method"], "task": report["task"],
+        "nfe": report["nfe"],
         "sampler": report["sampler"], "episodes": s["episodes"], "success_rate": s["success_rate"],
         "success_ci95": [round(lo, 3), round(hi, 3)], "phase_reached_rate": s["phase_reached_rate"],
         "time_to_success_s_mean": s["time_to_success_s"]["mean"], "latency_ms_median": s["latency_ms"]["median"],

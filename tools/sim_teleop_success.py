@@ -44,6 +44,7 @@ def main(argv=None) -> int:
     parser.add_argument("--first-seed", type=int, default=0, help="scene seed of the first episode (then +1, ...)")
     parser.add_argument("--workers", type=int, default=2, help="episodes simulated in parallel processes")
     parser.add_argument("--spec", default="cell_sim", help="cell spec YAML or built-in name (default cell_sim)")
+    parser.add_argument("--log-episodes", action="store_true", help="print one line per episode as it ends")
     parser.add_argument("--sim-config", help="SimCellConfig YAML (default: the built-in cell; --task overrides "
                         "its task)")
     args = parser.parse_args(argv)
@@ -58,7 +59,15 @@ def main(argv=None) -> int:
     jobs = [(s, args.style, args.spec, sim_config) for s in seeds]
     wall0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        results = list(tqdm(pool.map(_episode, jobs), total=len(jobs), desc=f"teleop {sim_config.task} {args.style}"))
+        results = []
+        bar = tqdm(total=len(jobs), desc=f"teleop {sim_config.task} {args.style}")
+        for r in pool.map(_episode, jobs):
+            results.append(r)
+            bar.update(1)
+            if args.log_episodes:  # one line per episode as it ends: a long run's partial result survives
+                print(f"seed {r.seed}: {'success' if r.success else 'FAILED '} phase {r.phase} ({r.strategy}, "
+                      f"{r.sim_duration_s:.1f} s){'' if r.success else ' ' + (r.reason or r.end_reason)}", flush=True)
+        bar.close()
     wall = time.perf_counter() - wall0
     ok = [r for r in results if r.success]
     phases = collections.Counter(r.phase for r in results)

@@ -4,6 +4,7 @@
     ros2 launch tp_wam_bridge sim_cell.launch.py ckpt:=runs/mug/checkpoints/LATEST
     ros2 launch tp_wam_bridge sim_cell.launch.py use_sim_time:=true real_time_factor:=0.5
     ros2 launch tp_wam_bridge sim_cell.launch.py operator:=ph record:=demos/sim_000
+    ros2 launch tp_wam_bridge sim_cell.launch.py task:=place operator:=mh seed:=3
 
 The bridge and the policy are the very nodes that run on the real cell; only the backend differs.
 With use_sim_time:=true the simulator is the clock (/clock) and may run slower than real time.
@@ -39,6 +40,8 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("spec", default_value="cell_sim", description="cell spec (built-in name or YAML)"),
         DeclareLaunchArgument("seed", default_value="0", description="scene seed (mug and peg placement)"),
+        DeclareLaunchArgument("task", default_value="",
+                              description="lift | place | hang ('' = the sim config's task, hang for the built-in)"),
         DeclareLaunchArgument("ckpt", default_value="", description="checkpoint to run; '' = no policy"),
         DeclareLaunchArgument("device", default_value="cpu", description="policy torch device"),
         DeclareLaunchArgument("nfe", default_value="10", description="policy integration steps"),
@@ -57,6 +60,7 @@ def generate_launch_description():
             parameters=[{
                 "spec": string("spec"),
                 "seed": ParameterValue(arg("seed"), value_type=int),
+                "task": string("task"),
                 "clock": sim_clock,
                 "real_time_factor": ParameterValue(arg("real_time_factor"), value_type=float),
                 "operator": string("operator"),

@@ -38,6 +38,7 @@ from tp_policy_node.data.dataset_file import DatasetWriter
 from tp_policy_node.data.episodes import EpisodeAssembler, EpisodeRule
 from tp_policy_node.data.joint_state_batch import JointStateBatchDecoder
 from tp_policy_node.data.resampler import NotReady, Rejected, Resampler
+from tp_policy_node.data.task import bag_task, common_task
 from tp_wam_bridge.cell_spec import CellSpec
 from tp_wam_bridge.config_io import atomic_write_text, to_dict
 from tp_wam_bridge.modes import Mode
@@ -244,6 +245,7 @@ class _BagConverter:
             "salvaged": self.bag.salvaged,
             "stamps": self.spec.resample.stamps,
             "joints": self.spec.resample.joints,
+            "task": bag_task(self.bag.path),  # the simulated cell's task (None: unknown, a real recording)
         }
         self.assembler = EpisodeAssembler(self.spec, self.config.episodes, writer, provenance)
         self._mode_i = 0
@@ -448,6 +450,9 @@ def convert_bags(
             bar.set_postfix(demos=demos, ticks=ticks, failed=sum(r["status"] == "failed" for r in reports))
             bar.update(1)
         bar.close()
+        # One task per dataset: a mix is refused, naming two demos that differ (TaskMismatchError).
+        task = common_task([(d["name"], d) for r in reports for d in r["demos"]], str(out))
+        writer.set_attr("task", "" if task is None else task)
         failed = [r for r in reports if r["status"] == "failed"]
         written = writer.num_demos > 0 and not (strict and failed)
         if written:

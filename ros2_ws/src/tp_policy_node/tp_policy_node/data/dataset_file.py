@@ -71,6 +71,11 @@ class DatasetWriter:
         for key, value in (attrs or {}).items():
             a[key] = value if isinstance(value, (str, int, float, np.number)) else json.dumps(value)
 
+    def set_attr(self, key: str, value: Any) -> None:
+        """A dataset-level attribute (strings and numbers as they are, anything else as JSON)."""
+        a = self._data.attrs
+        a[key] = value if isinstance(value, (str, int, float, np.number)) else json.dumps(value)
+
     def add_demo(
         self,
         obs: Mapping[str, np.ndarray],

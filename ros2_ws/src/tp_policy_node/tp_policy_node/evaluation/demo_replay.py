@@ -22,6 +22,7 @@ from types import SimpleNamespace
 
 from tp_policy_node.data.dataset_file import DatasetFile
 from tp_policy_node.data.layout import DataLayout
+from tp_policy_node.data.task import TaskMismatchError, check_task, dataset_task
 from tp_policy_node.data.windows import target_indices
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.evaluation.episode import EpisodeResult, run_episode
@@ -96,6 +97,10 @@ def replay_demos(
     wall0 = time.perf_counter()
     results: list[EpisodeResult] = []
     with DatasetFile(dataset) as ds:
+        try:
+            check_task(dataset_task(ds) if ds.is_tp_format else None, sim_config.task, f"dataset {dataset}")
+        except TaskMismatchError as exc:
+            raise ReplayError(str(exc)) from None
         demos, skipped = replayable_demos(ds)
         if not demos:
             raise ReplayError(f"{dataset}: no demo can be replayed ({'; '.join(skipped[:3]) or 'the file has none'})")

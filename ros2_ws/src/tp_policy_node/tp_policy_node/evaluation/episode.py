@@ -3,14 +3,17 @@
 The bridge starts with POLICY requested, so it holds the arm until the first valid chunk arrives and then
 executes chunks (ruckig streaming, clamps, receding horizon) exactly as on the cell; nobody touches the leader,
 which follows the follower. An episode ends at the first of:
-- `success_hold_s` after the mug came to hang on the peg (and it still hangs): success;
+- `success_hold_s` after the task's success test came true (and it still holds): success (hang: the mug hangs
+  on the peg; lift: it has been held up for the task's hold time; place: it stands on the coaster, the hand
+  open and clear);
 - the mug fell off the table (nothing can recover it);
 - a simulation fault (reported with its reason);
 - an exception in the bridge or the policy (a bug: the episode counts as failed, `error` holds the traceback,
   and the summary counts it, so one bad episode neither hides nor aborts the others);
 - `max_episode_s` of simulated time.
-Success is the scene's own test at the end (the mug hangs on the peg and the hand has let go); the phase reached
-(none < grasped < carried < aligned < hung) and when each was first reached come with it.
+Success is the scene's own test at the end (hang: the mug hangs on the peg and the hand has let go); the phase reached
+(hang: none < grasped < carried < aligned < hung; each task's in tp_wam_bridge.sim.scene.TASK_PHASES) and when
+each was first reached come with it.
 """
 
 from __future__ import annotations
@@ -34,9 +37,10 @@ from tp_wam_bridge.sim.arm import SimFault
 from tp_wam_bridge.sim.cell import SimCell
 from tp_wam_bridge.sim.config import SimCellConfig
 from tp_wam_bridge.sim.lockstep import LockstepRunner, RunnerConfig, RunObserver
-from tp_wam_bridge.sim.scene import PHASES
 
 log = logging.getLogger("tp_policy_node.evaluation")
+
+SUCCESS_REASONS = {"hang": "mug hangs on the peg", "lift": "mug held up", "place": "mug placed on the coaster"}
 
 
 @dataclass
@@ -133,15 +137,14 @@ def run_episode(
                 error = traceback.format_exc()
                 log.error("episode %d (seed %d) stopped by an error at t=%.3f s: %s", index, seed, cell.t_s, exc)
                 break
-            state = cell.scene.mug_state
-            if state == "hung":
+            if cell.scene.success_now():
                 hung_since = cell.t_s if hung_since is None else hung_since
                 if cell.t_s - hung_since >= config.success_hold_s - 1e-9:
-                    end_reason = "mug hangs on the peg"
+                    end_reason = SUCCESS_REASONS[cell.task]
                     break
             else:
                 hung_since = None
-                if state == "off_table":
+                if cell.scene.mug_state == "off_table":
                     end_reason = "mug fell off the table"
                     break
     except BaseException:
@@ -157,11 +160,12 @@ def run_episode(
         seed=seed,
         success=bool(status.success),
         phase=status.phase,
-        phase_index=PHASES.index(status.phase),
+        phase_index=status.phase_index,
         reached_s={k: float(v - t0) for k, v in status.reached.items()},
         end_reason=end_reason,
         duration_s=float(cell.t_s - t0),
-        time_to_success_s=float(status.reached["hung"] - t0) if status.success and "hung" in status.reached else None,
+        time_to_success_s=(float(status.reached[status.success_phase] - t0)
+                           if status.success and status.success_phase in status.reached else None),
         wall_s=time.perf_counter() - wall0,
         cpu_s=time.process_time() - cpu0,
         chunks=len(chunks),

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tp_policy_node.checkpoint import CheckpointError
+from tp_policy_node.data.task import TaskMismatchError, check_task, checkpoint_task
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.evaluation.episode import EpisodeResult, run_episode
 from tp_policy_node.evaluation.machine import machine_info
@@ -32,7 +34,7 @@ from tp_wam_bridge.cell_spec import CellSpec, load_cell_spec
 from tp_wam_bridge.config_io import save_json, to_dict
 from tp_wam_bridge.control.config import BridgeConfig, load_bridge_config
 from tp_wam_bridge.sim.config import SimCellConfig
-from tp_wam_bridge.sim.scene import PHASES
+from tp_wam_bridge.sim.scene import PHASES, phases_of
 
 
 def load_policy(ckpt, spec: CellSpec, threads: int = 1):
@@ -113,13 +115,14 @@ def _stats(values) -> dict:
             "p95": float(np.percentile(v, 95)), "max": float(v.max())}
 
 
-def summarize(results: list[EpisodeResult]) -> dict:
+def summarize(results: list[EpisodeResult], phases: tuple[str, ...] = PHASES) -> dict:
+    """Success with its 95 % interval, the rate of reaching each of the task's `phases`, timings, latencies."""
     n = len(results)
     wins = sum(r.success for r in results)
     lo, hi = wilson_interval(wins, n)
     reached = Counter()
     for r in results:
-        for p in PHASES[1 : r.phase_index + 1]:
+        for p in phases[1 : r.phase_index + 1]:
             reached[p] += 1
     cat = lambda key: [x for r in results for x in getattr(r, key)]  # noqa: E731
     return {
@@ -127,7 +130,7 @@ def summarize(results: list[EpisodeResult]) -> dict:
         "successes": wins,
         "success_rate": wins / n if n else 0.0,
         "success_ci95": [lo, hi],
-        "phase_reached_rate": {p: reached[p] / n for p in PHASES[1:]},
+        "phase_reached_rate": {p: reached[p] / n for p in phases[1:]},
         "final_phase_counts": dict(Counter(r.phase for r in results)),
         "end_reasons": dict(Counter(r.end_reason.split(":")[0] for r in results)),
         "errors": sum(r.error is not None for r in results),
@@ -162,13 +165,15 @@ def episodes_report(checkpoint: dict, config: EvalConfig, sim_config: SimCellCon
     """The JSON-able evaluation report (eval.json): what ran, on which cell and executor, and every episode."""
     return {
         "checkpoint": checkpoint,
+        "task": sim_config.task,  # the simulated cell's task the episodes ran
+        "phases": list(phases_of(sim_config.task)),
         "config": to_dict(config),
         "sim_config": to_dict(sim_config),  # the scene distribution the episodes were drawn from
         "bridge_config": to_dict(bridge_config),  # the executor law the chunks were played with
         "nfe": nfe,
         "sampler": sampler,
         "seeds": seeds,
-        "summary": summarize(results),
+        "summary": summarize(results, phases_of(sim_config.task)),
         "wall_s": wall_s,
         "machine": machine_info(),
         "episodes": [r.to_json() for r in results],
@@ -191,6 +196,11 @@ def evaluate(
     """
     spec, sim_config, bridge_config = resolve_cell(spec, sim_config, bridge_config)
     policy = policy or load_policy(ckpt, spec, config.threads)  # refuses a mismatching checkpoint up front
+    trained_task = checkpoint_task(policy.meta)
+    try:
+        task_notes = check_task(trained_task, sim_config.task, f"checkpoint {ckpt}")
+    except TaskMismatchError as exc:
+        raise CheckpointError(str(exc)) from None
     seeds = config.episode_seeds()
     seed_check = check_held_out(seeds, checkpoint_demo_seeds(policy.meta), config.allow_demo_seeds)
     out = Path(out_dir) if out_dir is not None else None
@@ -205,13 +215,14 @@ def evaluate(
         "preset": (meta.get("train") or {}).get("preset"),
         "parameters": meta.get("parameter_counts"),
         "dataset": (meta.get("dataset") or {}).get("path"),
+        "task": trained_task,
     }
     report = episodes_report(
         checkpoint, config, sim_config, bridge_config,
         nfe=config.nfe if config.nfe is not None else policy.model.method.default_nfe,
         sampler=config.sampler or policy.config.inference.sampler or policy.model.method.default_sampler,
         seeds={"first": seeds[0], "last": seeds[-1], "demo_seeds_known": len(seed_check.demo_seeds.seeds),
-               "overlap": list(seed_check.overlap), "notes": list(seed_check.notes)},
+               "overlap": list(seed_check.overlap), "notes": list(seed_check.notes) + task_notes},
         results=results, wall_s=time.perf_counter() - wall0)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,7 @@ from tp_policy_node.pipeline.jobs import Job, run_jobs
 from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
 from tp_wam_bridge.config_io import atomic_write_text, read_mapping, save_json, save_yaml, to_dict
 from tp_wam_bridge.control.config import BridgeConfig
-from tp_wam_bridge.sim.config import SimCellConfig
+from tp_wam_bridge.sim.config import DEFAULT_TASK, SimCellConfig
 
 TOOLS = Path(__file__).resolve().parents[5] / "tools"  # the checkout's tools/ (editable install)
 
@@ -91,7 +91,12 @@ class StageGraph:
             save_yaml(self.sim, self.sim_config_path)
 
     def _sim_record(self):
-        return None if self.sim is None else to_dict(self.sim)
+        if self.sim is None:
+            return None
+        record = to_dict(self.sim)
+        if record.get("task") == DEFAULT_TASK:
+            del record["task"]  # the task before the ladder: runs from before it keep their fingerprints
+        return record
 
     @property
     def bridge_config_path(self) -> Path:

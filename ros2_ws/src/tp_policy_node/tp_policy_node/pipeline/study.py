@@ -25,6 +25,7 @@ from tp_policy_node.generative import make_method
 from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
 from tp_policy_node.pipeline.graph import StageGraph
 from tp_wam_bridge.config_io import ConfigError
+from tp_wam_bridge.sim.config import DEFAULT_TASK, SimCellConfig, check_task, with_task
 
 PAPER_PROTOCOL = {"seeds": 3, "episodes": 50, "last_checkpoints": 3}
 
@@ -33,6 +34,7 @@ PAPER_PROTOCOL = {"seeds": 3, "episodes": 50, "last_checkpoints": 3}
 class StudyConfig:
     name: str = "study"
     spec: str = "cell_sim"
+    task: str = DEFAULT_TASK  # the simulated cell's task of the demos and evaluations (lift, place, hang)
     styles: tuple[str, ...] = ("ph", "mh")
     demos: int = 40
     demo_seed: dict[str, int] = field(default_factory=lambda: {"ph": 0, "mh": 10_000})
@@ -53,6 +55,7 @@ class StudyConfig:
     cores: int = 2
 
     def validate(self) -> None:
+        check_task(self.task)
         unknown = sorted(set(self.experiments) - {"table1", "nfe", "noise", "demos", "eps", "beyond"})
         if unknown:
             raise ConfigError("experiments", f"unknown experiments {unknown}")
@@ -93,7 +96,9 @@ class Study:
     def __init__(self, config: StudyConfig, out_dir: str | Path, echo: Callable[[str], None] = print):
         self.config = config
         self.out = Path(out_dir)
-        self.graph = StageGraph(self.out, config.spec, config.cores, echo)
+        # The default task keeps the built-in cell (sim None), so studies from before the ladder keep their stages.
+        sim = None if config.task == DEFAULT_TASK else with_task(SimCellConfig(), config.task)
+        self.graph = StageGraph(self.out, config.spec, config.cores, echo, sim=sim)
         self.evals: list[dict] = []  # what each evaluation stage measures (for the results tables)
         self._build()
 

@@ -36,6 +36,7 @@ from tp_policy_node.data.dataset_file import DatasetError, DatasetFile
 from tp_policy_node.data.layout import DataLayout
 from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.sequence_dataset import WindowDataset
+from tp_policy_node.data.task import dataset_task
 from tp_policy_node.data.windows import demo_low_dim, demo_state
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.processing import encoder_image_size
@@ -152,6 +153,8 @@ class Trainer:
                 train_names, valid_names = split_demos(names, ds, cfg.data)
             if not train_names:
                 raise ValueError(f"{cfg.data.path}: no training demos")
+            # One task per checkpoint: demos of different tasks are refused, naming two (TaskMismatchError).
+            self.task = dataset_task(ds, list(train_names) + list(valid_names)) if ds.is_tp_format else None
             keys = needed_keys(self.layout)
             train_demos = [ds.load_demo(n, keys) for n in train_names]
             valid_demos = [ds.load_demo(n, keys) for n in valid_names]
@@ -277,6 +280,7 @@ class Trainer:
             "policy_config": cfg.policy.to_dict(),
             "layout": self.layout.to_dict(),
             "cell_spec": self.spec.to_dict() if self.spec is not None else None,
+            "task": self.task,  # the simulated cell's task of the demos (None: unknown, e.g. real recordings)
             "normalizers": {"state": self.state_norm.to_dict(), "low_dim": self.low_norm.to_dict()},
             "weights": {"kind": "ema" if self.ema is not None else "raw"},
             "parameter_counts": self.param_counts,

@@ -36,7 +36,9 @@ def qos_profile(name: QosName) -> Qos:
 class BagWriter:
     """A rosbag2 writer that serializes messages itself and appears at `path` only when closed cleanly."""
 
-    def __init__(self, path: str | os.PathLike, storage: Literal["mcap", "sqlite3"] = "mcap", typestore=None):
+    def __init__(self, path: str | os.PathLike, storage: Literal["mcap", "sqlite3"] = "mcap", typestore=None,
+                 custom_data: dict[str, str] | None = None):
+        """custom_data: string pairs for the bag's metadata.yaml (`ros2 bag info` shows them)."""
         self.path = Path(path)
         if self.path.exists():
             raise FileExistsError(f"{self.path} exists already; not overwriting a bag")
@@ -47,6 +49,8 @@ class BagWriter:
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
         self._writer = Writer(self._tmp, version=9, storage_plugin=plugin)
         self._writer.open()
+        for key, value in (custom_data or {}).items():
+            self._writer.set_custom_data(str(key), str(value))
         self._conns: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
 

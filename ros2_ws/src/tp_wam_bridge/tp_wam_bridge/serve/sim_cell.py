@@ -43,6 +43,8 @@ class SimCellNodeParams:
     spec: str = param("cell_sim", "cell spec: built-in name or YAML path")
     config: str = param("", "simulated cell YAML ('' = built-in)")
     seed: int = param(0, "scene seed (mug and peg placement)", min=0, max=2**31 - 1)
+    task: Literal["", "lift", "place", "hang"] = param("", "task of the ladder: lift | place | hang ('' = the "
+                                                       "simulated cell YAML's, hang for the built-in cell)")
     host: str = param("127.0.0.1", "address the simulated real-time server binds")
     port: int = param(SIM_PORT, "its UDP port (the bridge's sim.port; 0 = any free port)", min=0, max=65535)
     command_timeout_s: float = param(0.05, "hold the arms after this long without commands [s]", min=0.004, max=5.0)
@@ -196,12 +198,12 @@ class SimCellRuntime:
     ):
         from tp_wam_bridge.backends.udp_server import UdpReferenceServer
         from tp_wam_bridge.sim.cell import SimCell
-        from tp_wam_bridge.sim.config import SimCellConfig, load_sim_config
+        from tp_wam_bridge.sim.config import SimCellConfig, load_sim_config, with_task
 
         self.params, self.spec = params, spec
         self.ros_now = ros_now
         self.on_clock, self.on_hand_command, self.on_image = on_clock, on_hand_command, on_image
-        config = load_sim_config(params.config) if params.config else SimCellConfig()
+        config = with_task(load_sim_config(params.config) if params.config else SimCellConfig(), params.task or None)
         # wall and sim clocks start at the wall time (stamps read like the live cell's); follow starts at 0 and
         # keeps an offset to the followed clock, set when the first recorded sample and clock tick are known.
         start = 0.0 if params.clock == "follow" else time.time()

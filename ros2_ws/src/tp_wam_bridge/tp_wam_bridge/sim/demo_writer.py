@@ -7,7 +7,7 @@ seed is tried, up to `max_attempts`), so the output folder holds exactly the dem
 
 Output folder:
     demo_0000/            rosbag2 (MCAP) of seed 0 ...
-    demo_0000.json        its metadata: seed, style, strategy, success, phase reached, timings, events
+    demo_0000.json        its metadata: task, seed, style, strategy, success, phase reached, timings, events
     sim_config.yaml       the SimCellConfig used
     teleop_config.yaml    the TeleoperatorConfig used (style included)
     bridge_config.yaml    the BridgeConfig used
@@ -33,7 +33,7 @@ from tp_wam_bridge.msgs.bags import BagWriter
 from tp_wam_bridge.sim.cell import SimCell
 from tp_wam_bridge.sim.config import SimCellConfig
 from tp_wam_bridge.sim.lockstep import LockstepRunner, RunnerConfig
-from tp_wam_bridge.sim.recorder import BagRecorder, PipelinedBagRecorder
+from tp_wam_bridge.sim.recorder import BagRecorder, PipelinedBagRecorder, bag_custom_data
 from tp_wam_bridge.sim.teleoperator import ScriptedTeleoperator, TeleoperatorConfig
 
 log = logging.getLogger("tp_wam_bridge.sim.demos")
@@ -59,6 +59,7 @@ class EpisodeResult:
     reached: dict[str, float] = field(default_factory=dict)
     events: tuple[str, ...] = ()
     operator_log: tuple[str, ...] = ()
+    task: str = ""  # the simulated cell's task (SimCellConfig.task)
 
     @property
     def real_time_factor(self) -> float:
@@ -93,14 +94,15 @@ def run_episode(
     style = teleop_config.style
     if operator.failure:
         return EpisodeResult(seed, style, False, operator.failure, operator.strategy.name,
-                             operator_log=tuple(operator.log), wall_s=time.perf_counter() - wall0)
+                             operator_log=tuple(operator.log), wall_s=time.perf_counter() - wall0,
+                             task=sim_config.task)
     controller = controller_factory(spec, cell)
     recorder = None
     if bag_path is not None:
         if pipelined:
             recorder = PipelinedBagRecorder(bag_path, spec, sim_config, storage)
         else:
-            bag = BagWriter(bag_path, storage=storage)
+            bag = BagWriter(bag_path, storage=storage, custom_data=bag_custom_data(sim_config))
             recorder = BagRecorder(bag, spec)
     try:
         observers = [recorder] if recorder is not None else []
@@ -126,6 +128,7 @@ def run_episode(
         bag=str(bag_path) if (recorder is not None and keep) else "", bag_bytes=size,
         sim_cpu_s=time.process_time() - cpu0, recorder_cpu_s=getattr(recorder, "cpu_s", 0.0),
         counts=result.counts, reached=st.reached, events=st.events, operator_log=tuple(operator.log),
+        task=sim_config.task,
     )
 
 
@@ -225,6 +228,7 @@ def write_demos(
                     break
     wall = time.perf_counter() - wall0
     save_json({
+        "task": sim_config.task,
         "style": style,
         "first_seed": seed,
         "requested": episodes,

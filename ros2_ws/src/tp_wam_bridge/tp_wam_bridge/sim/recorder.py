@@ -34,6 +34,11 @@ from tp_wam_bridge.sim.render import CellRenderer, RenderSnapshot
 JOINT_STATE = "sensor_msgs/msg/JointState"
 
 
+def bag_custom_data(sim_config: SimCellConfig) -> dict[str, str]:
+    """What a demo bag's metadata says about the simulated cell: its task (tp_policy_node.data.task reads it)."""
+    return {"tp.task": sim_config.task}
+
+
 def demo_topics(spec: CellSpec) -> dict[str, tuple[str, str]]:
     """topic -> (message type, QoS profile name) of a demo bag."""
     topics = {
@@ -206,7 +211,7 @@ def _recorder_main(conn, bag_path: str, spec: CellSpec, sim_config: SimCellConfi
                    jpeg_quality: int) -> None:
     bag = None
     try:
-        bag = BagWriter(bag_path, storage=storage)
+        bag = BagWriter(bag_path, storage=storage, custom_data=bag_custom_data(sim_config))
         renderer = CellRenderer(spec.cameras, sim_config.render, sim_config.scene, sim_config.hand_geometry)
         sink = RecordSink(bag, spec, renderer, jpeg_quality)
         handlers = {
