@@ -46,6 +46,7 @@ class SyntheticBagOptions:
     leader: bool = True
     arbitration: bool = True
     seed: int = 0
+    custom_data: tuple[tuple[str, str], ...] = ()  # metadata.yaml custom_data pairs (e.g. the sim's tp.task)
 
 
 def follower_q(t: np.ndarray, n: int = 7) -> np.ndarray:
@@ -159,7 +160,7 @@ def write_synthetic_bag(
             yield int(round(log_s * 1e9)), next(counter), topic, i, stamp, msg
 
     merged = heapq.merge(*(keyed(topic, it) for topic, _, _, it in streams))
-    with BagWriter(path, storage=o.storage, typestore=store) as bag:
+    with BagWriter(path, storage=o.storage, typestore=store, custom_data=dict(o.custom_data)) as bag:
         for topic, msgtype, qos, _ in streams:
             bag.add_topic(topic, msgtype, qos)
         for log_ns, _, topic, i, stamp, msg in merged:

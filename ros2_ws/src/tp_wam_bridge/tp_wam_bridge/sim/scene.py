@@ -345,11 +345,12 @@ class TaskScene:
             return
         if height >= self.config.tolerances.lift_m:
             self._reach("carried", t_s)
-            if self.task == "hang":
-                if "aligned" not in self.reached and self.hang_ok():
-                    self._reach("aligned", t_s)
-            elif "over_coaster" not in self.reached and self.coaster_check().ok:
-                self._reach("over_coaster", t_s)
+            if self.task == "hang" and "aligned" not in self.reached and self.hang_ok():
+                self._reach("aligned", t_s)
+        # Over the coaster, at any height once carried (it is lowered onto it below the carried height).
+        if (self.task == "place" and "carried" in self.reached and "over_coaster" not in self.reached
+                and self.coaster_check().ok):
+            self._reach("over_coaster", t_s)
 
     def _grasp(self, t_s, tool_pos, tool_rot, hand, check: Check) -> None:
         was_hung = self.mug_state == "hung"
