@@ -19,6 +19,7 @@ from pathlib import Path
 from tp_policy_node.evaluation.machine import machine_info
 from tp_policy_node.pipeline.config import METHOD_LABELS
 from tp_wam_bridge.config_io import atomic_write_text
+from tp_wam_bridge.sim.scene import PHASES
 
 
 def _read_json(path: Path) -> dict | None:
@@ -181,6 +182,7 @@ def write_report(job, command: str | None = None) -> Path:
     add("## What was run")
     add("")
     skipped = demos.get("skipped", [])
+    add(f"- **Task**: `{cfg.sim.task}` on the simulated cell (lift < place < hang; `--task`).")
     add(f"- **Demos**: {demos.get('written', '?')} scripted-teleoperator demos, style `{cfg.demos.style}`, scene "
         f"seeds {demos.get('first_seed', cfg.demos.seed)}.. ({len(skipped)} unsuccessful attempts skipped), "
         f"{_fmt(demos.get('sim_s'), 0)} s simulated; ROS 2 bags (MCAP) in `demos/`.")
@@ -205,7 +207,8 @@ def write_report(job, command: str | None = None) -> Path:
         f"{demos.get('first_seed', cfg.demos.seed)}..; overlap refused, {seeds.get('demo_seeds_known', '?')} demo "
         f"seeds traced); replan `{e.replan}` (K from the checkpoint), latency `{e.latency}` "
         f"(chunks reach the bridge after the measured {'CPU' if e.latency == 'cpu' else e.latency} time of "
-        f"their tick), episodes end {e.success_hold_s} s after the mug hangs or at {e.max_episode_s} s; bridge "
+        f"their tick), episodes end {e.success_hold_s} s after the task's success test holds or at "
+        f"{e.max_episode_s} s; bridge "
         f"stale-chunk timeout {e.resolved_chunk_timeout_s(0.5)} s; chunk executor kp "
         f"{'/'.join(f'{k:g}' for k in cfg.executor.kp)}, torque clamp "
         f"{'/'.join(f'{k:g}' for k in cfg.executor.torque_cap_nm)} N m (`bridge_config.yaml`).")
@@ -214,15 +217,17 @@ def write_report(job, command: str | None = None) -> Path:
     # ------------------------------------------------------------------ success
     add("## Success")
     add("")
-    add("| method | NFE | sampler | episodes | success (95% interval) | grasped | carried | aligned | hung | "
+    # The phases of the task the evaluations ran (eval.json `phases`; reports from before the ladder: hang's).
+    phases = list((rows[0]["eval"].get("phases") if rows else None) or PHASES)[1:]
+    add("| method | NFE | sampler | episodes | success (95% interval) | " + " | ".join(phases) + " | "
         "time to success [s] | chunks rejected |")
-    add("|---|---|---|---|---|---|---|---|---|---|---|")
+    add("|---|---|---|---|---|" + "---|" * len(phases) + "---|---|")
     for r in rows:
         p = r["phases"]
         lo, hi = r["ci"]
         add(f"| {METHOD_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {r['episodes']} | "
-            f"{_pct(r['success_rate'])} ({_pct(lo)}-{_pct(hi)}) | {_pct(p.get('grasped'))} | "
-            f"{_pct(p.get('carried'))} | {_pct(p.get('aligned'))} | {_pct(p.get('hung'))} | {_fmt(r['tts'], 1)} | "
+            f"{_pct(r['success_rate'])} ({_pct(lo)}-{_pct(hi)}) | "
+            + " | ".join(_pct(p.get(ph)) for ph in phases) + f" | {_fmt(r['tts'], 1)} | "
             f"{r['rejected']}/{r['chunks']} |")
     add("")
     replay = _read_json(job.replay_dir / "eval.json") if cfg.replay_episodes else None
@@ -230,10 +235,11 @@ def write_report(job, command: str | None = None) -> Path:
         s = replay["summary"]
         lo, hi = s["success_ci95"]
         p = s["phase_reached_rate"]
+        last = (replay.get("phases") or PHASES)[-1]
         add(f"**Ceiling**: the demos themselves, replayed as chunks through the same scheduler, bridge executor "
             f"(POLICY gains and clamps) and cell on their own scenes (`eval/demo_replay`, `tools/evaluate.py "
             f"--replay-demos`): {s['successes']}/{s['episodes']} succeeded ({_pct(s['success_rate'])}, 95% interval "
-            f"{_pct(lo)}-{_pct(hi)}); grasped {_pct(p.get('grasped'))}, hung {_pct(p.get('hung'))}. A policy that "
+            f"{_pct(lo)}-{_pct(hi)}); grasped {_pct(p.get('grasped'))}, {last} {_pct(p.get(last))}. A policy that "
             "imitated the demos perfectly would score this; what it loses is lost in execution, not in learning."
             + (f" It is below the target of {_pct(cfg.target_success)}." if s["success_rate"] < cfg.target_success
                else ""))
