@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections import defaultdict
 
@@ -98,6 +99,9 @@ def test_pipelined_and_in_process_recording_write_the_same_bag(tmp_path, small_s
                           pipelined=pipelined)
         assert res.written and not res.success and "task not done" in res.reason
         paths[pipelined] = path
+    from tp_policy_node.data.task import bag_task
+
+    assert bag_task(paths[True]) == bag_task(paths[False]) == sim_config.task  # metadata custom_data tp.task
     a, b = (_read(paths[k], typestore)[2] for k in (True, False))
     assert a.keys() == b.keys()
     for topic in a:
@@ -119,8 +123,10 @@ def test_compressed_camera_transport(tmp_path, sim_spec_dict, sim_config, typest
     for cam in sim_spec_dict["cameras"]:
         cam.update(transport="compressed", topic=cam["topic"] + "/compressed")
     spec = CellSpec.from_dict(sim_spec_dict)
-    res = run_episode(0, spec, sim_config, TeleoperatorConfig(), tmp_path / "bag", keep_failed=True,
+    place = dataclasses.replace(sim_config, task="place")
+    res = run_episode(0, spec, place, TeleoperatorConfig(), tmp_path / "bag", keep_failed=True,
                       runner_config=RunnerConfig(max_duration_s=0.2, render_images=False))
+    assert "tp.task: place" in (tmp_path / "bag" / "metadata.yaml").read_text() and res.task == "place"
     types, _, msgs = _read(tmp_path / "bag", typestore)
     assert res.written and types["/cameras/front/image_raw/compressed"] == "sensor_msgs/msg/CompressedImage"
     frames = msgs["/cameras/wrist/image_raw/compressed"]
