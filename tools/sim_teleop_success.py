@@ -6,6 +6,7 @@
 
 Each seed is one full episode through the bridge core in TELEOP (exactly what tools/sim_demos.py runs, without
 recording). Prints the success rate, the phase reached, the strategies used and every failure's reason.
+Exit status: 0 every episode succeeded, 1 some failed, 2 bad arguments (an unknown task lists the known ones).
 """
 
 from __future__ import annotations

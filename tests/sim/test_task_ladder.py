@@ -266,3 +266,19 @@ def test_mh_operators_draw_several_strategies(sim_spec):
             names.add(op.strategy.name)
             pitches.add(round(op.strategy.approach_pitch_rad, 3))
         assert len(names) >= 3 and len(pitches) == 12, (task, names)
+
+
+def test_tools_refuse_an_unknown_task_listing_the_known_ones(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    for tool in ("sim_teleop_success.py", "sim_demos.py"):
+        args = ["--task", "stack", "--seeds", "1"] if tool == "sim_teleop_success.py" else [
+            "--task", "stack", "--episodes", "1", "--out", str(tmp_path / "demos")]
+        proc = subprocess.run([sys.executable, str(root / "tools" / tool), *args], capture_output=True, text=True,
+                              timeout=120, cwd=root)
+        assert proc.returncode == 2, (tool, proc.stderr[-500:])
+        assert "unknown task 'stack'; known tasks: lift, place, hang" in proc.stderr, tool
+    assert not (tmp_path / "demos").exists()
