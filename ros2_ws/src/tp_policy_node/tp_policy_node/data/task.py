@@ -70,7 +70,13 @@ def common_task(demos: Iterable[tuple[str, dict]], where: str) -> str | None:
 
 def dataset_task(ds, names: list[str] | None = None) -> str | None:
     """The task of a DatasetFile's demos (all, or those named); TaskMismatchError if they mix tasks."""
-    records = [(n, ds.load_demo(n, keys=()).provenance) for n in (names if names is not None else ds.demo_names)]
+    records = []
+    for n in names if names is not None else ds.demo_names:
+        prov = dict(ds.load_demo(n, keys=()).provenance)
+        if "task" not in prov and prov.get("source_bag"):
+            # Converted before the ladder: the demo's bag (its JSON record) says; a simulated one is `hang`.
+            prov["task"] = bag_task(prov["source_bag"])
+        records.append((n, prov))
     return common_task(records, str(ds.path))
 
 
