@@ -84,6 +84,19 @@ def test_bags_without_a_task_record(tmp_path, learn, sim_spec_dict):
     old_sim = _bag(tmp_path, spec, "demo_0007", seed=7)
     (old_sim.parent / "demo_0007.json").write_text(json.dumps({"seed": 7, "style": "ph"}))
     assert bag_task(old_sim) == "hang"  # a simulated demo from before the ladder: the only task then
+    # A dataset converted before the ladder (no task in the provenance) takes it from the demos' bags.
+    import numpy as np
+
+    from tp_policy_node.data.task import dataset_task
+
+    path = tmp_path / "old.hdf5"
+    with DatasetWriter(path, spec) as w:
+        w.add_demo(learn.demo_arrays(spec, 20, np.random.default_rng(0)), np.arange(20) * 0.1,
+                   provenance={"source_bag": str(old_sim)})
+        w.add_demo(learn.demo_arrays(spec, 20, np.random.default_rng(1)), np.arange(20) * 0.1,
+                   provenance={"source_bag": str(real)})
+    with DatasetFile(path) as ds:
+        assert dataset_task(ds) == "hang"
 
 
 def test_an_unknown_task_lists_the_known_ones():
