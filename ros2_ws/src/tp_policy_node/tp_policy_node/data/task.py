@@ -95,6 +95,6 @@ def check_task(trained: str | None, evaluated: str, what: str) -> list[str]:
         return [f"{what} has no task record (real recordings?): evaluated on {evaluated!r} unchecked"]
     if trained != evaluated:
         raise TaskMismatchError(
-            f"{what} was trained on task {trained!r}, the simulated cell runs task {evaluated!r}: evaluate it "
-            f"with --task {trained} (or train on {evaluated!r} demos)")
+            f"{what} is of task {trained!r} (its demos'), the simulated cell runs task {evaluated!r}: evaluate "
+            f"it with --task {trained} (or train on {evaluated!r} demos)")
     return []
