@@ -21,6 +21,7 @@ import os
 import platform
 import shutil
 import tempfile
+import time
 import zipfile
 from datetime import UTC, datetime
 from pathlib import Path
@@ -209,6 +210,22 @@ def optimizer_from_records(optimizer: torch.optim.Optimizer, tensors: dict[str, 
                     optimizer.state[param][key] = torch.empty_like(param, dtype=value.dtype).copy_(value)
 
 
+def publish_dir(tmp: Path, target: Path) -> None:
+    """Move a finished temporary folder into place: its files synced, usual permissions, an old `target`
+    replaced in one rename (a reader sees the old folder or the new one, never half of either)."""
+    for f in tmp.iterdir():
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+    default_permissions(tmp)
+    old = None
+    if target.exists():
+        old = target.parent / f".{target.name}.old-{os.getpid()}-{time.monotonic_ns()}"
+        os.replace(target, old)
+    os.replace(tmp, target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
 def write_checkpoint(
     ckpt_dir: str | os.PathLike,
     policy_meta: dict,
@@ -233,17 +250,7 @@ def write_checkpoint(
         if train_config_yaml is not None:
             (tmp / TRAIN_CONFIG_FILE).write_text(train_config_yaml)
         (tmp / POLICY_JSON).write_text(json.dumps(meta, indent=2) + "\n")
-        for f in tmp.iterdir():
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
-        default_permissions(tmp)
-        old = None
-        if target.exists():
-            old = target.parent / f".{target.name}.old-{os.getpid()}"
-            os.replace(target, old)
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        publish_dir(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -36,7 +36,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import shutil
 import tempfile
 import time
@@ -47,9 +46,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tp_policy_node.checkpoint import publish_dir
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.runtime import image_encoder_onnx, unet_body_onnx
-from tp_wam_bridge.config_io import default_permissions
 
 log = logging.getLogger(__name__)
 
@@ -386,17 +385,7 @@ def write_export(ckpt_dir: Path, record: dict, files: dict[str, bytes]) -> Path:
         for name, data in files.items():
             (tmp / name).write_bytes(data)
         (tmp / EXPORT_JSON).write_text(json.dumps(record, indent=2) + "\n")
-        for f in tmp.iterdir():
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
-        default_permissions(tmp)
-        old = None
-        if target.exists():
-            old = target.parent / f".{EXPORT_DIR}.old-{os.getpid()}-{time.monotonic_ns()}"
-            os.replace(target, old)
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        publish_dir(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
