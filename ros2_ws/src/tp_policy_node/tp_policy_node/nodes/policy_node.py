@@ -55,7 +55,8 @@ class PolicyNode(LifecycleNode):
         self.throttle = WarningThrottle()
         self._tick_group = MutuallyExclusiveCallbackGroup()  # inference never blocks the inputs
         self._input_group = MutuallyExclusiveCallbackGroup()  # one at a time: stamps stay in order per topic
-        self._subscriptions: list = []
+        # Our own names: rclpy's Node keeps _subscriptions, _timers, _publishers, ... for itself.
+        self._input_subs: list = []
         self._topic_params: list[str] = []
         self._chunk_pub = None
         self._timer = None
@@ -168,7 +169,7 @@ class PolicyNode(LifecycleNode):
             def callback(msg, camera=name, topic=topic):
                 self._report(self.inputs.on_image(camera, msg, receive_time(), topic), f"camera {camera}")
             sub = self.create_subscription(msg_type, topic, callback, sensor_data(), callback_group=self._input_group)
-        self._subscriptions.append(sub)
+        self._input_subs.append(sub)
 
     def _report(self, problem: str | None, key: str) -> None:
         if problem is not None:
@@ -200,9 +201,9 @@ class PolicyNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _release(self) -> None:
-        for sub in self._subscriptions:
+        for sub in self._input_subs:
             self.destroy_subscription(sub)
-        self._subscriptions.clear()
+        self._input_subs.clear()
         if self._chunk_pub is not None:
             self.destroy_lifecycle_publisher(self._chunk_pub)
             self._chunk_pub = None

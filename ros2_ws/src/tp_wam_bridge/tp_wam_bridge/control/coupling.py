@@ -12,6 +12,10 @@ orientation-error feedback torque on the exoskeleton, so the operator feels the 
 policy moving it). The leader's pull engages only once the arms are close, and then ramps in, so a leader far
 from the follower is never yanked toward it. The same PD gives the operator's push: at the leader, the torque
 the operator applies against the coupling is, quasi-statically, tau_h = kp_L (q_L - q_F) + kd_L (dq_L - dq_F).
+The push is estimated from the law the leader was actually under (the previous cycle's command, evaluated at
+the leader's measured state), not from the newest follower state: when the bridge's cycles come late (a busy
+machine, a follower lagging its chunk) the leader only ever felt the older reference, and the difference
+would read as a push although nobody touches the leader.
 
 Link loss zeroes both coupling torques at once (the arbitration holds the follower).
 """
@@ -83,6 +87,7 @@ class TeleopCoupling:
         self._target = (np.zeros(7), np.zeros(7))
         self.wrist_solution_error_rad = 0.0
         self._leader_engaged_t: float | None = None
+        self._leader_ref: JointReference | None = None  # the law sent to the leader last cycle (None: gravity only)
 
     # ------------------------------------------------------------------------------------------ follower side
     def target(self, t_s: float, leader: ArmState, follower: ArmState) -> tuple[np.ndarray, np.ndarray]:
@@ -145,6 +150,7 @@ class TeleopCoupling:
         self._track_leader_acceleration(t_s, leader)
         if not active:
             self._leader_engaged_t = None
+            self._leader_ref = None
             return LeaderOutput(_gravity_only(leader), np.zeros(4), False, 0.0, 0.0)
         tau_w, wrist_err = self.wrist.leader_feedback(
             leader.q_rad[WRIST], leader.dq_rad_s[WRIST], follower.q_rad[WRIST], follower.dq_rad_s[WRIST],
@@ -154,6 +160,7 @@ class TeleopCoupling:
             if arm_gap < cfg.leader_engage_tolerance_rad and wrist_err < cfg.leader_engage_tolerance_rad:
                 self._leader_engaged_t = t_s
             else:
+                self._leader_ref = None
                 return LeaderOutput(_gravity_only(leader), np.zeros(4), False, 0.0, wrist_err)
         scale = min(1.0, (t_s - self._leader_engaged_t) / cfg.leader_engage_ramp_s)
         n = leader.q_rad.shape[0]
@@ -169,7 +176,9 @@ class TeleopCoupling:
         tau[WRIST] = clip(scale * tau_w, -self.wrist_cap, self.wrist_cap)
         ref, _ = clamp_for_torque(JointReference(q_ref, dq_ref, kp, kd, tau), leader.q_rad, leader.dq_rad_s,
                                   self._leader_caps)
-        return LeaderOutput(ref.to_command(), self._operator_push(leader, follower), True, scale, wrist_err)
+        push = self._operator_push(leader)  # against the law in force until now, before it is replaced
+        self._leader_ref = ref
+        return LeaderOutput(ref.to_command(), push, True, scale, wrist_err)
 
     # ------------------------------------------------------------------------------------------ operator push
     def _track_leader_acceleration(self, t_s: float, leader: ArmState) -> None:
@@ -179,14 +188,18 @@ class TeleopCoupling:
             self._leader_ddq += self._accel_alpha * (raw - self._leader_ddq)
         self._leader_prev = (t_s, leader.dq_rad_s.copy())
 
-    def _operator_push(self, leader: ArmState, follower: ArmState) -> np.ndarray:
+    def _operator_push(self, leader: ArmState) -> np.ndarray:
         """The operator's torque on leader J1-J4: what the coupling PD holds against, less the leader's own motion.
 
         Leader dynamics with gravity compensation: M ddq + C dq = tau_coupling + tau_h (- friction), so
-        tau_h = M ddq + C dq - tau_coupling, with tau_coupling = kp_L (q_F - q_L) + kd_L (dq_F - dq_L).
+        tau_h = M ddq + C dq - tau_coupling, with tau_coupling the torque of the law the leader has been under
+        since the last cycle at its measured state: kp_L s (q_F' - q_L) + kd_L s (dq_F' - dq_L), where q_F' is
+        the follower state that law was made from and s the engage ramp (zero before the first engaged cycle).
+        Quasi-statically (follower still) this is kp_L (q_L - q_F) + kd_L (dq_L - dq_F): a real push reads as
+        before; what a late cycle adds (the follower moved on, the leader never felt it) does not.
         """
-        push = self.leader_kp * (leader.q_rad[ARM] - follower.q_rad[ARM]) + self.leader_kd * (
-            leader.dq_rad_s[ARM] - follower.dq_rad_s[ARM])
+        applied = self._leader_ref
+        push = np.zeros(4) if applied is None else -applied.torque_at(leader.q_rad, leader.dq_rad_s)[ARM]
         if self.push_model_compensation:
             m = self.leader_model
             motion = pin.rnea(m.model, m.data, leader.q_rad, leader.dq_rad_s, self._leader_ddq)
