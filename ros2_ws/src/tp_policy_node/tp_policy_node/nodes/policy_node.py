@@ -21,6 +21,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from sensor_msgs.msg import CompressedImage, Image, JointState
 from tp_msgs.msg import ActionChunk, HandCommand
 
+from tp_policy_node.serve.budget import tick_budget_problem
 from tp_policy_node.serve.inputs import PolicyInputs, input_routes
 from tp_policy_node.serve.params import (
     PolicyNodeParams,
@@ -42,8 +43,9 @@ from tp_wam_bridge.nodes.ros_params import current_values, declare_params, on_se
 from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
 from tp_wam_bridge.serve.params import apply_updates, params_from_values
 
-# Joint states arrive at 500 Hz: a deep queue rides out the moments the GIL is busy with inference.
-JOINT_QOS_DEPTH = 100
+# Joint states arrive at 500 Hz: a deep queue (2 s) rides out the moments the GIL is busy with inference. A
+# shallower one drops samples under load, and the interpolated history then differs from the converter's.
+JOINT_QOS_DEPTH = 1000
 
 
 class PolicyNode(LifecycleNode):
@@ -53,6 +55,7 @@ class PolicyNode(LifecycleNode):
         self.params: PolicyNodeParams | None = None  # set while configured
         self.factory = RclpyFactory()
         self.throttle = WarningThrottle()
+        self.budget_throttle = WarningThrottle()  # kept apart: every chunk clears the input warnings
         self._tick_group = MutuallyExclusiveCallbackGroup()  # inference never blocks the inputs
         self._input_group = MutuallyExclusiveCallbackGroup()  # one at a time: stamps stay in order per topic
         # Our own names: rclpy's Node keeps _subscriptions, _timers, _publishers, ... for itself.
@@ -143,6 +146,7 @@ class PolicyNode(LifecycleNode):
         self._chunk_pub = self.create_lifecycle_publisher(ActionChunk, topics["topics.action_chunk"], reliable(10))
         self.params = params
         self.throttle = WarningThrottle(params.warn_period_s)
+        self.budget_throttle = WarningThrottle(params.warn_period_s)
         if params.warmup:
             s = self._settings(params, self.policy, spec)
             out = self.policy.act(warmup_observation(spec), nfe=s.nfe, sampler=s.sampler, noise_scale=s.noise_scale)
@@ -229,6 +233,11 @@ class PolicyNode(LifecycleNode):
             msg.inference_latency_s = max(chunk.inference_latency_s, self._now_s() - chunk.stamp_s)
             publisher.publish(msg)
             self.throttle.clear()
+            slow = tick_budget_problem(outcome.compute_s, outcome.encode_s, outcome.nfe, params.rate_hz)
+            if slow is not None:
+                suffix = self.budget_throttle.check("budget", self._now_s())
+                if suffix is not None:
+                    self.get_logger().warning(slow + suffix)
         elif outcome.problem is not None:
             suffix = self.throttle.check(outcome.key, self._now_s())
             if suffix is not None:

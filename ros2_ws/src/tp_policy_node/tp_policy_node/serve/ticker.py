@@ -73,6 +73,8 @@ class TickOutcome:
     key: str = ""  # what the problem is about (an input name, 'policy'): the warning-throttle key
     observation_s: float | None = None
     compute_s: float = 0.0  # time spent in the policy
+    encode_s: float = 0.0  # of which: preprocessing + observation encoder (once per tick)
+    nfe: int = 0  # integration steps the policy ran
 
 
 class PolicyTicker:
@@ -135,4 +137,5 @@ class PolicyTicker:
         chunk = dataclasses.replace(chunk, **changes)
         self.sequence += 1
         self.last_observation_s = obs.stamp_s
-        return TickOutcome(chunk, None, key="", observation_s=obs.stamp_s, compute_s=compute)
+        return TickOutcome(chunk, None, key="", observation_s=obs.stamp_s, compute_s=compute,
+                           encode_s=float(getattr(out, "encode_s", 0.0)), nfe=int(getattr(out, "nfe", 0) or 0))
