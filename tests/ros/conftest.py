@@ -149,10 +149,44 @@ class BagPlayer:
         self.node = node
         self.clock_cls = Clock
 
-    def play(self, start_s=None, stop_s=None, on_time=None):
-        """Publish messages with log times in [start_s, stop_s), pacing by the wall clock."""
+    def _clock(self, t_s):
         from builtin_interfaces.msg import Time
 
+        sec, nsec = divmod(int(round(t_s * 1e9)), 1_000_000_000)
+        self.clock_pub.publish(self.clock_cls(clock=Time(sec=sec, nanosec=nsec)))
+
+    def play_lockstep(self, delivered, topics, start_s=None, stop_s=None, step_s=0.05, timeout_s=20.0,
+                      settle=None):
+        """Sim time: publish `step_s` of log time at once, then advance /clock to its end only once the reader
+        has taken every message of it (`delivered()`: how many messages of `topics` it got so far). No message
+        is lost to a full queue however busy the machine is, and the reader's clock never runs ahead of its
+        inputs; `settle(prev_s, clock_s)` (optional) then waits for what the reader does at that clock.
+        Returns the number of messages published to `topics`."""
+        msgs = [m for m in self.messages if (start_s is None or m[0] >= start_s) and (stop_s is None or m[0] < stop_s)]
+        if not msgs:
+            return 0
+        sent = delivered()
+        t = msgs[0][0]
+        i = 0
+        while i < len(msgs):
+            end = t + step_s
+            while i < len(msgs) and msgs[i][0] < end:
+                log_s, topic, msg = msgs[i]
+                self.publishers[topic].publish(msg)
+                sent += topic in topics
+                i += 1
+            deadline = time.monotonic() + timeout_s
+            while delivered() < sent:
+                assert time.monotonic() < deadline, f"the reader took {delivered()} of {sent} messages"
+                time.sleep(0.002)
+            self._clock(end)
+            if settle is not None:
+                settle(t, end)
+            t = end
+        return sent
+
+    def play(self, start_s=None, stop_s=None, on_time=None):
+        """Publish messages with log times in [start_s, stop_s), pacing by the wall clock."""
         msgs = [m for m in self.messages if (start_s is None or m[0] >= start_s) and (stop_s is None or m[0] < stop_s)]
         if not msgs:
             return
@@ -161,8 +195,7 @@ class BagPlayer:
             delay = (log_s - log0) - (time.monotonic() - wall0)
             if delay > 0:
                 time.sleep(delay)
-            sec, nsec = divmod(int(round(log_s * 1e9)), 1_000_000_000)
-            self.clock_pub.publish(self.clock_cls(clock=Time(sec=sec, nanosec=nsec)))
+            self._clock(log_s)
             self.publishers[topic].publish(msg)
             if on_time is not None:
                 on_time(log_s)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -41,6 +42,8 @@ def make_policy_node(ctx, ckpt_path, **extra):
 
 
 def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_context, spinner, waiter, bag_player):
+    """On sim time, fed the recorded messages without loss: a chunk per 0.1 s tick, each equal to the policy run
+    offline on the same bag at the same tick (exactly: same messages, same observation, same network)."""
     from rclpy.lifecycle import TransitionCallbackReturn
     from tp_msgs.msg import ActionChunk
 
@@ -64,42 +67,120 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
     probe.create_subscription(ActionChunk, "/tp/action_chunk", on_chunk, reliable(10))
     player = bag_player(probe, bag, lambda t: sensor_data() if t.startswith("/cameras") else reliable(100))
     node = spinner.add(make_policy_node(ros_context, ckpt))
+    ticks_run, expected, tick = [0], [0], node._tick
+
+    seen = {}
+
+    def counted_tick():
+        tick()
+        ticks_run[0] += 1
+        t = node.ticker.last_observation_s
+        if t is not None and t not in seen:
+            with node.inputs.lock:
+                seen[t] = node.inputs.resampler.observation(t)
+
+    node._tick = counted_tick  # what on_activate's timer calls: lets the test wait for each tick, not guess
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
-    assert waiter(lambda: probe.count_subscribers("/cameras/front/image_raw") > 0, 5.0)
+    routes = input_routes(topic_defaults(spec))
+    # every input and /clock matched before the first message: a message sent before discovery is lost
+    for topic in [*routes, "/clock"]:
+        assert waiter(lambda topic=topic: probe.count_subscribers(topic) > 0, 10.0), topic
+    assert waiter(lambda: probe.count_publishers("/tp/action_chunk") > 0 and node.count_subscribers(
+        "/tp/action_chunk") > 0, 10.0)
 
-    player.play(stop_s=T0 + 2.0)
+    def delivered():
+        return sum(node.inputs.received.values())
+
+    def settle(prev_s, clock_s):  # a 0.1 s timer boundary passed: wait for that tick (a late tick skips one)
+        crossed = math.floor((clock_s - T0) * 10 + 1e-6) - math.floor((prev_s - T0) * 10 + 1e-6)
+        expected[0] += crossed if expected[0] else 1  # the first /clock fires the timer once
+        assert waiter(lambda: ticks_run[0] >= expected[0], 10.0), (ticks_run, expected)
+
+    sent = player.play_lockstep(delivered, set(routes), stop_s=T0 + 2.0, settle=settle)
+    assert waiter(lambda: bool(chunks) and chunks[-1].stamp_s >= T0 + 1.8, 10.0)
     with lock:
         live = list(chunks)
-    assert len(live) >= 5, f"only {len(live)} chunks in 2 s of recorded data at 10 Hz"
+    assert sum(node.inputs.refused.values()) == 0 and delivered() == sent
+    # 10 Hz on sim time: one chunk per 0.1 s tick once every input is in (the first tick needs all of them)
+    ticks = [round((c.stamp_s - T0) * 10) for c in live]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), ticks
+    assert ticks[0] <= 2 and len(live) >= 17, ticks
     for c in live:
         assert c.positions.shape == (16, 9) and c.joint_names == spec.state_names
         assert (c.first_future_index, c.execute_steps) == (2, 8)
         assert abs(c.stamp_s * 10 - round(c.stamp_s * 10)) < 1e-6 and T0 <= c.stamp_s < T0 + 2.0
         assert 0.0 <= c.inference_latency_s < 1.0
     assert [c.sequence for c in live] == sorted(c.sequence for c in live)
-    # the chunk equals the policy run offline on the same recorded messages at the same tick
+    # each chunk equals the policy run offline on the same recorded messages at the same tick
     offline = PolicyInputs(Resampler(spec))
-    routes = input_routes(topic_defaults(spec))
     store = jazzy_typestore()
     with BagSource(bag) as src:
         for raw in src.messages():
             offline.on_message(raw.topic, store.deserialize_cdr(bytes(raw.data), raw.msgtype), None, routes)
-    probe_chunk = live[len(live) // 2]
-    obs = offline.resampler.observation(probe_chunk.stamp_s)
-    expected = Policy.from_checkpoint(ckpt).act(obs, nfe=2, sampler="ode").positions
-    np.testing.assert_allclose(probe_chunk.positions, expected, rtol=1e-5, atol=1e-7)
+    policy = Policy.from_checkpoint(ckpt)
+    assert set(seen) >= {c.stamp_s for c in live}
+    for c in live[:: max(1, len(live) // 5)]:
+        obs = offline.resampler.observation(c.stamp_s)
+        # the observation the node used at that tick is the converter's, bit for bit ...
+        for got, want in ((seen[c.stamp_s].state_history, obs.state_history), (seen[c.stamp_s].low_dim, obs.low_dim)):
+            np.testing.assert_array_equal(got, want)
+        for name, frames in obs.images.items():
+            np.testing.assert_array_equal(seen[c.stamp_s].images[name], frames)
+        # ... and the chunk is the same float32 network on it: equal up to float32 rounding (the same input
+        # run in another thread may take other kernel paths; measured <= 2.3e-7 rad, bound 2e-6 rad)
+        expected = policy.act(obs, nfe=2, sampler="ode").positions
+        np.testing.assert_allclose(c.positions, expected, rtol=0, atol=2e-6)
 
-    # deactivate: no chunk while inactive, although the inputs keep coming
+    # deactivate: no chunk while inactive, although the inputs (and the clock) keep coming
     assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
     with lock:
         n_before = len(chunks)
-    player.play(start_s=T0 + 2.0, stop_s=T0 + 2.6)
+    player.play_lockstep(delivered, set(routes), start_s=T0 + 2.0, stop_s=T0 + 2.6)
     with lock:
         assert len(chunks) == n_before
     assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
-    player.play(start_s=T0 + 2.6)
-    assert waiter(lambda: len(chunks) > n_before, 3.0)
+    player.play_lockstep(delivered, set(routes), start_s=T0 + 2.6)
+    assert waiter(lambda: len(chunks) > n_before, 5.0)
+
+
+def test_no_rclpy_internal_attribute_is_overwritten(recorded, ckpt, ros_context, spinner):
+    """Every adapter's own attributes stay clear of what rclpy's Node / LifecycleNode keep (rclpy 7.1.x:
+    _subscriptions, _timers, _publishers, _clock, ...); overwriting one loses entities (e.g. the /clock
+    subscription) and breaks destroy_node()."""
+    import ast
+    from pathlib import Path
+
+    from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+    from rclpy.node import Node
+
+    bare, lifecycle = Node("bare", context=ros_context), LifecycleNode("bare_lc", context=ros_context)
+    reserved = set(dir(Node)) | set(dir(LifecycleNode)) | set(vars(bare)) | set(vars(lifecycle))
+    bare.destroy_node()
+    lifecycle.destroy_node()
+    assert {"_subscriptions", "_timers", "_clock", "_parameters"} <= reserved  # what rclpy 7.1 keeps
+    root = Path(__file__).resolve().parents[2] / "ros2_ws" / "src"
+    adapters = sorted(root.glob("*/*/nodes/*.py"))
+    assert len(adapters) >= 5
+    clashes = []
+    for path in adapters:
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(
+                node, (ast.AnnAssign, ast.AugAssign)) else []
+            for t in targets:
+                if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and t.value.id == "self" \
+                        and t.attr in reserved:
+                    clashes.append(f"{path.name}:{node.lineno} self.{t.attr}")
+    assert not clashes, clashes
+    # and at run time: configure/cleanup/shutdown leave rclpy's own lists consistent (no double entries)
+    policy = spinner.add(make_policy_node(ros_context, ckpt))
+    clock_subs = [s for s in policy.subscriptions if s.topic_name == "/clock"]
+    assert len(clock_subs) == 1  # use_sim_time: rclpy's own /clock subscription
+    assert policy.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    subs = list(policy.subscriptions)
+    assert len(subs) == len({id(s) for s in subs}) and clock_subs[0] in subs
+    assert policy.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+    assert [s for s in policy.subscriptions if s.topic_name == "/clock"] == clock_subs
 
 
 def test_parameters_are_validated(recorded, ckpt, ros_context, spinner):
