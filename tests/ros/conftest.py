@@ -10,6 +10,7 @@ background thread, like the nodes' own `main()`.
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -158,15 +159,16 @@ class BagPlayer:
     def play_lockstep(self, delivered, topics, start_s=None, stop_s=None, step_s=0.05, timeout_s=20.0,
                       settle=None):
         """Sim time: publish `step_s` of log time at once, then advance /clock to its end only once the reader
-        has taken every message of it (`delivered()`: how many messages of `topics` it got so far). No message
+        has taken every message of it (`delivered()`: how many messages of `topics` it got so far; None for a
+        reader in another process: then `settle` must wait for what it shows, e.g. its chunk). No message
         is lost to a full queue however busy the machine is, and the reader's clock never runs ahead of its
         inputs; `settle(prev_s, clock_s)` (optional) then waits for what the reader does at that clock.
         Returns the number of messages published to `topics`."""
         msgs = [m for m in self.messages if (start_s is None or m[0] >= start_s) and (stop_s is None or m[0] < stop_s)]
         if not msgs:
             return 0
-        sent = delivered()
-        t = msgs[0][0]
+        sent = 0 if delivered is None else delivered()
+        t = msgs[0][0] if step_s is None else math.floor(msgs[0][0] / step_s + 1e-9) * step_s
         i = 0
         while i < len(msgs):
             end = t + step_s
@@ -176,23 +178,25 @@ class BagPlayer:
                 sent += topic in topics
                 i += 1
             deadline = time.monotonic() + timeout_s
-            while delivered() < sent:
+            while delivered is not None and delivered() < sent:
                 assert time.monotonic() < deadline, f"the reader took {delivered()} of {sent} messages"
                 time.sleep(0.002)
+            if delivered is None:
+                time.sleep(0.05)  # a reader in another process: give it a moment to take the batch
             self._clock(end)
             if settle is not None:
                 settle(t, end)
             t = end
         return sent
 
-    def play(self, start_s=None, stop_s=None, on_time=None):
-        """Publish messages with log times in [start_s, stop_s), pacing by the wall clock."""
+    def play(self, start_s=None, stop_s=None, on_time=None, rate=1.0):
+        """Publish messages with log times in [start_s, stop_s), pacing by the wall clock at `rate`."""
         msgs = [m for m in self.messages if (start_s is None or m[0] >= start_s) and (stop_s is None or m[0] < stop_s)]
         if not msgs:
             return
         wall0, log0 = time.monotonic(), msgs[0][0]
         for log_s, topic, msg in msgs:
-            delay = (log_s - log0) - (time.monotonic() - wall0)
+            delay = (log_s - log0) / rate - (time.monotonic() - wall0)
             if delay > 0:
                 time.sleep(delay)
             self._clock(log_s)
@@ -211,3 +215,93 @@ def tiny_checkpoint():
 def bag_player():
     """BagPlayer(node, bag, qos_for): republishes a bag at its recorded pace with /clock."""
     return BagPlayer
+
+
+class RosProcess:
+    """A ROS executable or CLI started like a user would (`ros2 run ...`, `ros2 launch ...`), in its own process
+    group, its output in a log file; `stop()` sends SIGINT to the group (Ctrl-C) and escalates only if needed."""
+
+    def __init__(self, cmd, log_path, env=None):
+        import subprocess
+
+        self.cmd = [str(c) for c in cmd]
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     start_new_session=True, env=env)
+        self.pid = self.proc.pid
+
+    def output(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return open(self.log_path, "rb").read().decode(errors="replace")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig) -> None:
+        import os
+
+        try:
+            os.killpg(self.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        """Ctrl-C to the whole group; returns the exit code (SIGKILL after `timeout_s`, then raises)."""
+        import signal
+        import subprocess
+
+        if self.alive():
+            self.signal(signal.SIGINT)
+        try:
+            return self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.signal(signal.SIGKILL)
+            self.proc.wait(10)
+            raise AssertionError(f"{' '.join(self.cmd[:4])} ignored Ctrl-C for {timeout_s} s:\n{self.output()[-3000:]}")
+        finally:
+            self._log.close()
+
+    def group_alive(self) -> list[int]:
+        """Pids still in this process group (what a launch must not leave behind)."""
+        import psutil
+
+        left = []
+        for p in psutil.process_iter(["pid"]):
+            try:
+                if os.getpgid(p.pid) == self.pid:
+                    left.append(p.pid)
+            except (ProcessLookupError, psutil.Error, OSError):
+                continue
+        return left
+
+
+@pytest.fixture()
+def ros_process(tmp_path):
+    """ros_process(cmd, name) -> RosProcess; every one still running is stopped (Ctrl-C) at teardown."""
+    import signal
+
+    started = []
+
+    def start(cmd, name):
+        p = RosProcess(cmd, tmp_path / f"{name}.log")
+        started.append(p)
+        return p
+
+    yield start
+    for p in reversed(started):
+        if p.alive():
+            try:
+                p.stop(15.0)
+            except AssertionError:
+                pass
+        p.signal(signal.SIGKILL)  # nothing of the group may outlive the test
+
+
+def ros2(*args, timeout_s: float = 60.0):
+    """Run a `ros2` CLI command to completion (no daemon: nothing is left running); returns CompletedProcess."""
+    import subprocess
+
+    return subprocess.run(["ros2", *map(str, args)], capture_output=True, text=True, timeout=timeout_s,
+                          stdin=subprocess.DEVNULL)

@@ -236,3 +236,71 @@ def test_a_checkpoint_for_another_cell_is_refused(recorded, ckpt, ros_context, s
     node = spinner.add(make_policy_node(ros_context, ckpt, spec=str(path)))
     assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
     assert node.params is None
+
+
+def test_lifecycle_through_ros2_lifecycle_set(recorded, ckpt, ros_context, spinner, waiter, bag_player, ros_process):
+    """`ros2 run tp_policy_node policy` with autostart:=false, driven by `ros2 lifecycle set` like the README:
+    configure, activate (chunks of 16 rows at 10 Hz of the recorded clock), deactivate (none), cleanup,
+    shutdown; Ctrl-C ends it cleanly."""
+    from conftest import ros2
+    from tp_msgs.msg import ActionChunk
+
+    from tp_wam_bridge.msgs.convert import msg_to_chunk
+    from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
+
+    spec, bag, _ = recorded
+    probe = spinner.add(rclpy.create_node("lifecycle_probe", context=ros_context))
+    chunks, lock = [], threading.Lock()
+
+    def on_chunk(msg):
+        with lock:
+            chunks.append(msg_to_chunk(msg))
+
+    probe.create_subscription(ActionChunk, "/tp/action_chunk", on_chunk, reliable(10))
+    player = bag_player(probe, bag, lambda t: sensor_data() if t.startswith("/cameras") else reliable(100))
+    policy = ros_process(["ros2", "run", "tp_policy_node", "policy", "--ros-args", "-p", f"ckpt:={ckpt}",
+                          "-p", "autostart:=false", "-p", "nfe:=2", "-p", "use_sim_time:=true"], "policy")
+
+    def state():
+        out = ros2("lifecycle", "get", "--no-daemon", "/policy")
+        return out.stdout.split()[0] if out.returncode == 0 and out.stdout.strip() else None
+
+    def transition(name, goal):
+        out = ros2("lifecycle", "set", "--no-daemon", "/policy", name)
+        assert out.returncode == 0 and "Transitioning successful" in out.stdout, (name, out.stdout, out.stderr,
+                                                                                  policy.output()[-2000:])
+        assert state() == goal, (name, state())
+
+    assert waiter(lambda: ("/policy/change_state", ["lifecycle_msgs/srv/ChangeState"])
+                  in probe.get_service_names_and_types(), 60.0), policy.output()[-2000:]
+    assert state() == "unconfigured"
+    transition("configure", "inactive")
+    assert waiter(lambda: probe.count_subscribers("/cameras/front/image_raw") > 0
+                  and probe.count_subscribers("/follower/joint_states") > 0, 10.0)
+    transition("activate", "active")
+    assert waiter(lambda: probe.count_publishers("/tp/action_chunk") > 0, 10.0)
+    # On the recorded clock, 0.1 s (one tick) at a time; the clock moves on once the tick's chunk is in (or
+    # after 10 s): the node's rate is counted in recorded time, however slow the machine is.
+    def settle(prev_s, clock_s):
+        waiter(lambda: bool(chunks) and chunks[-1].stamp_s >= clock_s - 0.1 - 1e-6, 10.0 if chunks else 1.0)
+
+    player.play_lockstep(None, set(), stop_s=T0 + 2.5, step_s=0.1, settle=settle)
+    assert waiter(lambda: bool(chunks) and chunks[-1].stamp_s >= T0 + 2.0, 5.0), policy.output()[-2000:]
+    with lock:
+        live = list(chunks)
+    ticks = np.array([round((c.stamp_s - T0) * 10) for c in live])
+    assert all(c.positions.shape == (16, 9) for c in live)
+    assert np.all(np.diff(ticks) >= 1) and np.median(np.diff(ticks)) == 1, (ticks, policy.output()[-3000:])  # 10 Hz
+    assert len(live) >= 0.8 * (ticks[-1] - ticks[0] + 1) and len(live) >= 12, ticks  # a late tick may skip one
+    transition("deactivate", "inactive")
+    with lock:
+        n = len(chunks)
+    player.play_lockstep(None, set(), start_s=T0 + 2.5, step_s=0.1)
+    with lock:
+        assert len(chunks) == n
+    transition("cleanup", "unconfigured")
+    transition("shutdown", "finalized")
+    assert policy.alive()
+    assert policy.stop() == 0
+    out = policy.output()
+    assert "Traceback" not in out and "RCLError" not in out, out[-3000:]
