@@ -259,7 +259,8 @@ class RosProcess:
         except subprocess.TimeoutExpired:
             self.signal(signal.SIGKILL)
             self.proc.wait(10)
-            raise AssertionError(f"{' '.join(self.cmd[:4])} ignored Ctrl-C for {timeout_s} s:\n{self.output()[-3000:]}")
+            name = " ".join(self.cmd[:4])
+            raise AssertionError(f"{name} ignored Ctrl-C for {timeout_s} s:\n{self.output()[-3000:]}") from None
         finally:
             self._log.close()
 

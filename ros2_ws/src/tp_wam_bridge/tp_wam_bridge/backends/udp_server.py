@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import select
 import socket
 import threading
 import time
@@ -36,12 +37,21 @@ class ServerCounters:
     dropped_bad: int = 0
     hello: int = 0
     holding_cycles: int = 0
+    lockstep_timeouts: int = 0  # cycles that stepped without the answer to the last state (lockstep)
 
 
 class UdpReferenceServer:
     def __init__(self, cell, host: str = "127.0.0.1", port: int = 0, command_timeout_s: float = 0.05,
-                 external_torque: Callable[[float], np.ndarray | None] | None = None):
+                 external_torque: Callable[[float], np.ndarray | None] | None = None,
+                 clock: Callable[[], float] = time.monotonic, lockstep_timeout_s: float = 0.0):
+        """`clock` [s] measures command freshness: the wall clock on a real server; a simulated cell on sim time
+        passes its simulated time, so a bridge that is slow in wall time but keeps up in sim time is not held.
+        `lockstep_timeout_s` > 0: each cycle first waits (up to that long, wall time) for the client's command
+        answering the last state, so the simulated arms never run ahead of their controller (sim time only)."""
         self.cell = cell
+        self.clock = clock
+        self.lockstep_timeout_s = float(lockstep_timeout_s)
+        self._last_ack = -1
         self.command_timeout_s = float(command_timeout_s)
         self.external_torque = external_torque
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -63,7 +73,9 @@ class UdpReferenceServer:
 
     # ------------------------------------------------------------------------------------------ one cycle
     def serve_cycle(self) -> None:
-        now = time.monotonic()
+        if self.lockstep_timeout_s > 0 and self.client is not None and self._seq > 0:
+            self._await_ack(self.lockstep_timeout_s)
+        now = self.clock()
         self._drain(now)
         fresh = self._cmd is not None and now - self._cmd_t <= self.command_timeout_s
         if fresh:
@@ -89,6 +101,18 @@ class UdpReferenceServer:
                 self.sock.sendto(data, self.client)
             except OSError as exc:
                 log.debug("state send failed: %s", exc)
+
+    def _await_ack(self, timeout_s: float) -> None:
+        """Block until a command acknowledging the last state sent has arrived, or `timeout_s` passed."""
+        deadline = time.monotonic() + timeout_s
+        while self._last_ack < self._seq:
+            self._drain(self.clock())
+            remaining = deadline - time.monotonic()
+            if self._last_ack >= self._seq or remaining <= 0:
+                if self._last_ack < self._seq:
+                    self.counters.lockstep_timeouts += 1
+                return
+            select.select([self.sock], [], [], remaining)
 
     def _hold_command(self) -> CellCommand:
         # Hold where the arms are, with the arms' stock gains (kp/kd None) and gravity compensation.
@@ -122,6 +146,7 @@ class UdpReferenceServer:
                 continue
             self.client = addr
             self._last_cmd_seq = msg.header.sequence
+            self._last_ack = max(self._last_ack, msg.header.ack)
             self._cmd = msg.command
             self._cmd_t = now
 

@@ -72,6 +72,7 @@ class ControlLoop:
         gc_control: bool = True,
         on_cycle: Callable[[CellState, CellCommand], None] | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        phase_s: float = 0.0,
     ):
         self.backend = backend
         self.controller = controller
@@ -84,6 +85,9 @@ class ControlLoop:
         self.gc_collections = 0
         self.on_cycle = on_cycle
         self._clock_ns = clock_ns
+        # Deadlines lie this far after whole periods from the start: on a stepped clock (sim time, which moves in
+        # whole periods) half a period keeps every deadline clear of the clock's own ticks.
+        self.phase_ns = int(round(phase_s * 1e9))
         self.record = RingRecord(TIMING_COLUMNS, record_cycles)
         self.cycles = 0
         self.overruns = 0
@@ -169,7 +173,7 @@ class ControlLoop:
         spin_ns = int(self.spin_s * 1e9)
         clock = self._clock_ns
         since_gc = 0
-        t0 = clock() + period_ns
+        t0 = clock() + period_ns + self.phase_ns
         deadline = t0
         end = None if duration_s is None else t0 + int(duration_s * 1e9)
         prev_start = None
@@ -249,3 +253,17 @@ class ControlLoop:
     def reset_timing(self) -> None:
         self.record.clear()
         self.cycles = self.overruns = self.missed_deadlines = self.late_cycles = 0
+
+
+def real_time_report(wall_s: float, cycles: int, missed: int, rate_hz: float, exempt: bool = False) -> str | None:
+    """A warning when a wall-clock loop ran fewer than 90 % of its cycles over `wall_s` (None when held, or
+    `exempt`: a loop on sim time keeps its rate in simulated time by construction)."""
+    if exempt or wall_s <= 0 or cycles + missed == 0:
+        return None
+    achieved = cycles / wall_s
+    if achieved >= 0.9 * rate_hz:
+        return None
+    return (f"real time is not held: the {rate_hz:g} Hz loop ran {achieved:.0f} cycles/s over the last "
+            f"{wall_s:.1f} s ({missed} deadlines missed); states and commands come late and the link monitors "
+            "may hold the arm. On a busy machine run the simulated cell on sim time (use_sim_time:=true); on the "
+            "cell give the bridge its own core (loop.cpu, loop.realtime_priority)")

@@ -23,7 +23,7 @@ from tp_wam_bridge.backends.base import BackendError
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.control.bridge_core import BridgeCore
-from tp_wam_bridge.control.loop import ControlLoop
+from tp_wam_bridge.control.loop import ControlLoop, real_time_report
 from tp_wam_bridge.msgs.convert import (
     HandCommandData,
     MessageError,
@@ -78,8 +78,17 @@ class BridgeNode(Node):
         self.queue = PublishQueue(self._publish, capacity=self.params.publish_queue,
                                   on_error=lambda exc: log.error(f"publishing failed: {exc}"))
         config = self.core.config
+        # On sim time (use_sim_time:=true, /clock from sim_cell) the loop's deadlines are on the ROS clock: the
+        # bridge runs one cycle per simulated period however slow the machine, and the whole graph slows together.
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        pacing = {}
+        if self.sim_time:
+            pacing = {"clock_ns": lambda: self.get_clock().now().nanoseconds, "phase_s": 0.5 * self.core.period_s}
         self.loop = ControlLoop.from_config(self.setup.backend, self.core, config.loop, self.core.period_s,
-                                            on_cycle=self._on_cycle)
+                                            on_cycle=self._on_cycle, **pacing)
+        if self.sim_time:
+            self.loop.spin_s = 0.0  # sleep, never busy-wait, on a clock that may stand still
+        self._rate_mark = (time.monotonic(), 0, 0)
         self._closing = threading.Event()
         self.queue.start()
         self._connector = threading.Thread(target=self._connect_and_run, name="bridge-connect", daemon=True)
@@ -188,9 +197,20 @@ class BridgeNode(Node):
             log.warning(f"publisher fell behind: {self.queue.dropped} messages dropped so far",
                         throttle_duration_sec=10.0)
         now = time.monotonic()
+        problem = self._real_time_problem(now)
+        if problem is not None:
+            log.warning(problem, throttle_duration_sec=10.0)
         if now - self._last_status >= STATUS_PERIOD_S and self.loop.running:
             self._last_status = now
             log.info(f"loop: {self.loop.timing().describe()}")
+
+    def _real_time_problem(self, now: float) -> str | None:
+        """Wall clock only: the loop's cycles in the last watch period against its rate; None when held."""
+        wall0, cycles0, missed0 = self._rate_mark
+        cycles, missed = self.loop.cycles, self.loop.missed_deadlines
+        self._rate_mark = (now, cycles, missed)
+        return real_time_report(now - wall0, cycles - cycles0, missed - missed0, 1.0 / self.core.period_s,
+                                self.sim_time or not self.loop.running)
 
     def destroy_node(self):
         self._closing.set()

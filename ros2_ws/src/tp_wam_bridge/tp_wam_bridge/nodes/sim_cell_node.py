@@ -11,6 +11,10 @@ follows recorded joint states (replay.launch.py). The runtime is tp_wam_bridge.s
 
 from __future__ import annotations
 
+import time
+
+from rclpy.clock import Clock as RclpyClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CompressedImage, Image, JointState
@@ -60,7 +64,8 @@ class SimCellNode(Node):
             self.create_subscription(JointState, follower_topic, self._on_recorded_follower, reliable(100))
             log.info(f"leader follows {leader_topic}")
         self.runtime.start()
-        self.create_timer(1.0, self._watch)
+        self._rtf_mark = (time.monotonic(), self.runtime.t_s)
+        self.create_timer(1.0, self._watch, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))  # wall: sees a stall
         host, port = self.runtime.address
         log.info(f"simulated cell {spec.name} (seed {p.seed}) serving the bridge on {host}:{port}, clock {p.clock}"
                  f"{', cameras ' + ', '.join(self.image_pubs) if self.image_pubs else ''}")
@@ -106,8 +111,18 @@ class SimCellNode(Node):
         if rt.error is not None:
             log.error(f"the simulated cell stopped: {rt.error}", throttle_duration_sec=10.0)
         if rt.behind_s > 0.05:
-            log.warning(f"the simulation runs {rt.behind_s * 1000:.0f} ms behind its schedule: lower "
-                        "real_time_factor or use clock:=sim", throttle_duration_sec=10.0)
+            log.warning(f"real time is not held: the simulation runs {rt.behind_s * 1000:.0f} ms behind its "
+                        "schedule and the bridge sees late states; on a busy machine run the cell on sim time "
+                        "(use_sim_time:=true) with a lower real_time_factor", throttle_duration_sec=10.0)
+        wall0, sim0 = self._rtf_mark
+        wall1, sim1 = time.monotonic(), rt.t_s
+        if wall1 - wall0 >= 10.0:
+            self._rtf_mark = (wall1, sim1)
+            rt.real_time_factor = (sim1 - sim0) / (wall1 - wall0)
+            if self.params.clock == "sim" and rt.real_time_factor < 0.8 * self.params.real_time_factor:
+                log.info(f"sim time runs at {rt.real_time_factor:.2f} x real time (asked "
+                         f"{self.params.real_time_factor:g}): the graph keeps up with the simulation only this "
+                         f"fast (lockstep waits {rt.server.counters.lockstep_timeouts} timed out)")
 
     def destroy_node(self):
         self.runtime.stop()

@@ -51,6 +51,8 @@ class SimCellNodeParams:
     real_time_factor: float = param(1.0, "simulated seconds per wall second (wall and sim clocks)",
                                     min=0.01, max=10.0)
     clock_rate_hz: float = param(500.0, "/clock messages per simulated second (clock sim)", min=1.0, max=1000.0)
+    lockstep_timeout_s: float = param(0.1, "clock sim: before each step wait up to this long (wall) for the "
+                                      "bridge's answer to the last state (0 = free-running)", min=0.0, max=5.0)
     cameras: bool = param(True, "render and publish the cameras")
     operator: Literal["none", "ph", "mh"] = param("none", "scripted teleoperator on the leader")
     leader: Literal["sim", "recorded"] = param("sim", "sim: the simulated leader arm; recorded: follow a topic")
@@ -224,8 +226,15 @@ class SimCellRuntime:
             if self.operator.failure:
                 raise ConfigError("operator", f"the scripted teleoperator cannot do this scene: "
                                   f"{self.operator.failure}")
+        # On sim time the simulated clock is the only clock: commands age in simulated time, and (lockstep) the
+        # arms never step ahead of the bridge's answer, so a busy machine slows the whole graph instead of
+        # starving the control loop.
+        on_sim_time = params.clock != "wall"
         self.server = UdpReferenceServer(served, params.host, params.port, params.command_timeout_s,
-                                         external_torque=self._operator_push if self.operator else None)
+                                         external_torque=self._operator_push if self.operator else None,
+                                         clock=(lambda: self.cell.t_s) if on_sim_time else time.monotonic,
+                                         lockstep_timeout_s=params.lockstep_timeout_s if params.clock == "sim" else 0)
+        self.real_time_factor = 0.0  # simulated seconds per wall second over the last report period
         self._camera_rates = {c.name: RateSchedule(c.fps) for c in spec.cameras} if params.cameras else {}
         self.cameras = None
         if self._camera_rates and on_image is not None:
@@ -334,6 +343,10 @@ class SimCellRuntime:
             self.step()
             deadline += period_ns
             late = time.monotonic_ns() - deadline
+            if self.params.clock == "sim":
+                # Sim time is the clock: running late only slows it (and every node on it); never catch up.
+                deadline = max(deadline, time.monotonic_ns())
+                continue
             self.behind_s = max(0.0, late * 1e-9)
             if late > 50 * period_ns:  # far behind: do not try to catch up (the arms would run in bursts)
                 deadline = time.monotonic_ns() + period_ns
