@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
 
@@ -62,6 +64,7 @@ def make_bridge(ctx, **params):
 def test_bridge_switches_modes_and_holds_on_a_stale_chunk(ros_context, spinner, waiter):
     from tp_msgs.msg import ActionChunk
 
+    from tp_wam_bridge.control.loop import real_time_report
     from tp_wam_bridge.msgs.convert import ChunkData, chunk_to_msg, stamp_to_s
     from tp_wam_bridge.nodes.ros_factory import RclpyFactory
     from tp_wam_bridge.nodes.ros_qos import reliable
@@ -70,12 +73,19 @@ def test_bridge_switches_modes_and_holds_on_a_stale_chunk(ros_context, spinner, 
     spinner.add(make_bridge(ros_context, **{"sim.link": "local"}))
     assert waiter(lambda: probe.mode() is not None and probe.mode().mode == 0, 10.0), "no TELEOP"
     assert probe.mode().leader_linked
+    # Wall clock: on a busy machine the 500 Hz loop runs what it can; every cycle it runs is published, and
+    # a loop that misses its rate says so (real_time_report) instead of pretending.
+    bridge = next(n for n in spinner.nodes if n.get_name() == "bridge")
     with probe.lock:
-        n = len(probe.follower)
+        n0, c0, t0 = len(probe.follower), bridge.loop.cycles, time.monotonic()
     time.sleep(1.0)
     with probe.lock:
-        rate = len(probe.follower) - n
-    assert rate > 300, f"follower joint states at {rate} Hz"  # 500 Hz nominal, on a busy test machine
+        n1, c1, t1 = len(probe.follower), bridge.loop.cycles, time.monotonic()
+    rate, cycles = (n1 - n0) / (t1 - t0), c1 - c0
+    assert rate > 50, f"follower joint states at {rate:.0f} Hz"
+    assert n1 - n0 >= 0.9 * cycles - 20, (n1 - n0, cycles)  # one state per cycle (minus the queue in flight)
+    report = real_time_report(t1 - t0, cycles, 0, 500.0)
+    assert (report is None) == (cycles / (t1 - t0) >= 450.0) and (report is None or "not held" in report)
 
     resp = probe.request(1, "test: policy")
     assert resp.accepted and "chunk" in resp.message  # holds until a fresh chunk arrives
@@ -123,3 +133,69 @@ def test_bad_bridge_parameters_are_refused(ros_context):
         make_bridge(ros_context, backend="ethercat")
     with pytest.raises(ParameterException):
         make_bridge(ros_context, **{"udp.port": 0})  # below the declared range
+
+
+def test_sim_time_graph_policy_mode_and_a_killed_policy_holds(tmp_path, ros_context, spinner, waiter, ros_process,
+                                                             tiny_checkpoint):
+    """sim_cell, bridge and policy as `ros2 run` processes on sim time (/clock from sim_cell, lockstep): the
+    follower at 500 Hz of simulated time with the leader linked throughout, however busy the machine; POLICY
+    through /tp/set_mode and the follower moves; the policy killed -> HOLD within 0.5 s, saying why."""
+    from rosgraph_msgs.msg import Clock
+    from tp_msgs.msg import ActionChunk
+
+    from tp_wam_bridge.cell_spec import load_cell_spec
+    from tp_wam_bridge.msgs.convert import stamp_to_s
+    from tp_wam_bridge.nodes.ros_qos import reliable
+
+    ckpt = tiny_checkpoint(tmp_path / "ckpt", load_cell_spec("cell_sim"))
+    probe = Probe(ros_context, spinner)
+    clock, chunks = [0.0], []
+    probe.node.create_subscription(Clock, "/clock", lambda m: clock.__setitem__(0, stamp_to_s(m.clock)), 10)
+    probe.node.create_subscription(ActionChunk, "/tp/action_chunk", chunks.append, reliable(10))
+    port = 15700 + os.getpid() % 200
+    ros_process(["ros2", "run", "tp_wam_bridge", "sim_cell", "--ros-args", "-p", "clock:=sim", "-p",
+                 "use_sim_time:=true", "-p", f"port:={port}", "-p", "real_time_factor:=0.5"], "sim_cell")
+    bridge = ros_process(["ros2", "run", "tp_wam_bridge", "bridge", "--ros-args", "-p", "backend:=sim", "-p",
+                          f"sim.port:={port}", "-p", "use_sim_time:=true"], "bridge")
+    policy = ros_process(["ros2", "run", "tp_policy_node", "policy", "--ros-args", "-p", f"ckpt:={ckpt}",
+                          "-p", "nfe:=2", "-p", "use_sim_time:=true"], "policy")
+    assert waiter(lambda: probe.mode() is not None and probe.mode().mode == 0 and probe.mode().leader_linked,
+                  90.0), bridge.output()[-3000:]
+
+    # 2 s of simulated time in TELEOP: 500 Hz on the simulated clock, the link never lost
+    def stamps():
+        with probe.lock:
+            return [stamp_to_s(m.header.stamp) for _, m in probe.follower]
+
+    start = stamps()[-1]
+    assert waiter(lambda: stamps()[-1] >= start + 2.0, 60.0)
+    window = [t for t in stamps() if start < t <= start + 2.0]
+    assert len(window) >= 0.95 * 1000, f"{len(window)} follower states in 2 s of sim time"
+    with probe.lock:
+        teleop = [m for _, m in probe.arbitration if start <= stamp_to_s(m.header.stamp) <= start + 2.0]
+    assert len(teleop) >= 10 and all(m.mode == 0 and m.leader_linked for m in teleop), [m.reason for m in teleop if m.mode != 0]
+
+    # POLICY once chunks flow; the follower moves under the policy's chunks
+    assert waiter(lambda: len(chunks) >= 3, 90.0), policy.output()[-3000:]
+    resp = probe.request(1, "test: policy run")
+    assert resp.accepted, resp.message
+    assert waiter(lambda: probe.mode().mode == 1, 10.0), probe.mode().reason
+    with probe.lock:
+        q0 = np.asarray(probe.follower[-1][1].position)
+    t_policy = clock[0]
+    assert waiter(lambda: clock[0] >= t_policy + 1.0, 30.0)
+    assert probe.mode().mode == 1, probe.mode().reason
+    with probe.lock:
+        moved = max(float(np.max(np.abs(np.asarray(m.position) - q0))) for _, m in probe.follower[-500:])
+    assert moved > 1e-3, f"the follower moved {moved:.2e} rad in POLICY"
+
+    # the policy dies: the newest chunk goes stale and the bridge holds within 0.5 s, with a reason
+    policy.signal(signal.SIGKILL)
+    t_kill = clock[0]
+    assert waiter(lambda: probe.mode().mode == 2, 30.0)
+    hold = probe.mode()
+    assert "stale" in hold.reason, hold.reason
+    held_after_s = stamp_to_s(hold.last_change) - t_kill
+    print(f"sim-time graph: follower moved {moved:.3f} rad in POLICY; HOLD {held_after_s:.3f} s after the kill")
+    assert 0.0 <= held_after_s <= 0.5, f"HOLD {held_after_s:.3f} s after the kill ({hold.reason})"
+    assert policy.proc.wait(10) == -signal.SIGKILL
