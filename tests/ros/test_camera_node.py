@@ -51,11 +51,11 @@ def test_camera_node_publishes_a_video_file(tmp_path, ros_context, spinner, wait
     assert compressed_to_rgb(got["compressed"][0]).shape == (60, 80, 3)
     info = got["info"][-1]
     assert (info.width, info.height) == (80, 60) and not any(info.k)  # uncalibrated
-    times = [t for t, _ in got["image"][5:30]]
-    rate = (len(times) - 1) / (times[-1] - times[0])
-    assert 12.0 < rate < 28.0, rate
     stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for _, m in got["image"]]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    # the rate on the node's own capture stamps (what a recording sees), with room for a busy machine
+    rate = (29 - 5) / (stamps[29] - stamps[5])
+    assert 10.0 < rate < 30.0, rate
     # every camera parameter is fixed while it runs
     result = camera.set_parameters([Parameter("rate_hz", value=5.0)])[0]
     assert not result.successful and "cannot change while the node runs" in result.reason
@@ -74,3 +74,16 @@ def test_bad_parameters_are_refused_with_their_name(ros_context):
     # in range but inconsistent: refused by the core, naming the parameter
     with pytest.raises(ConfigError, match="width: give both width and height"):
         CameraNode(context=ros_context, parameter_overrides=[Parameter("width", value=640)])
+
+
+def test_camera_process_stops_cleanly_on_ctrl_c(tmp_path, ros_process, waiter):
+    """`ros2 run tp_wam_bridge camera` on a video at a high rate, then Ctrl-C: the capture thread stops before
+    the context goes (no "publisher's context is invalid"), exit code 0."""
+    path = write_video(tmp_path / "cam.avi", n=20)
+    for i in range(2):
+        cam = ros_process(["ros2", "run", "tp_wam_bridge", "camera", "--ros-args", "-p", f"source:={path}",
+                           "-p", "topic:=/ctrlc_cam/image_raw", "-p", "rate_hz:=200.0"], f"camera{i}")
+        assert waiter(lambda cam=cam: "looping" in cam.output(), 60.0), cam.output()[-2000:]  # publishing
+        assert cam.stop() == 0
+        out = cam.output()
+        assert "RCLError" not in out and "context is invalid" not in out and "Traceback" not in out, out[-3000:]

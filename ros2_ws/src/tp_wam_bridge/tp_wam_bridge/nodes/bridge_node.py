@@ -35,7 +35,7 @@ from tp_wam_bridge.msgs.convert import (
     msg_to_set_mode_request,
 )
 from tp_wam_bridge.nodes.ros_factory import RclpyFactory
-from tp_wam_bridge.nodes.ros_main import exit_with, run_node
+from tp_wam_bridge.nodes.ros_main import exit_with, publish_while_up, run_node
 from tp_wam_bridge.nodes.ros_params import declare_params, on_set_validator
 from tp_wam_bridge.nodes.ros_qos import reliable, transient_local
 from tp_wam_bridge.serve.bridge_params import (
@@ -160,7 +160,7 @@ class BridgeNode(Node):
             msg = hand_command_to_msg(f, data)
         else:
             msg = arbitration_to_msg(f, data)
-        self.pubs[kind].publish(msg)
+        publish_while_up(self, self.pubs[kind], msg)  # the publisher thread may outlive the context by a cycle
 
     # ------------------------------------------------------------------ inputs
     def _on_chunk(self, msg) -> None:

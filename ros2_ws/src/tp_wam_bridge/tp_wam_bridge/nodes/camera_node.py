@@ -19,7 +19,7 @@ from tp_wam_bridge.camera.stream import CameraStream
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.msgs.convert import rgb_to_compressed, rgb_to_image
 from tp_wam_bridge.nodes.ros_factory import RclpyFactory
-from tp_wam_bridge.nodes.ros_main import exit_with, run_node
+from tp_wam_bridge.nodes.ros_main import exit_with, publish_while_up, run_node
 from tp_wam_bridge.nodes.ros_params import declare_params, on_set_validator
 from tp_wam_bridge.nodes.ros_qos import sensor_data
 from tp_wam_bridge.serve.camera_params import CameraNodeParams, plan_camera
@@ -56,21 +56,26 @@ class CameraNode(Node):
             f"{self.plan.rate_hz or 'source'} Hz"
         )
         self.stream.start()
+        self.context.on_shutdown(self.stream.stop)  # the capture thread ends with the context (Ctrl-C)
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _publish(self, frame: Frame, stamp_s: float) -> None:
         p, frame_id = self.plan, self.plan.frame_id
+        # The capture thread publishes; at Ctrl-C the context goes first: stop quietly (publish_while_up).
         if self.image_pub is not None:
-            self.image_pub.publish(rgb_to_image(self.factory, stamp_s, frame.rgb, p.encoding, frame_id))
+            msg = rgb_to_image(self.factory, stamp_s, frame.rgb, p.encoding, frame_id)
+            if not publish_while_up(self, self.image_pub, msg):
+                return
         if self.compressed_pub is not None:
             msg = rgb_to_compressed(self.factory, stamp_s, frame.rgb, "jpeg", p.jpeg_quality, frame_id)
-            self.compressed_pub.publish(msg)
+            if not publish_while_up(self, self.compressed_pub, msg):
+                return
         h, w = frame.rgb.shape[:2]
         if self._info is None or (self._info.width, self._info.height) != (w, h):
             self._info = uncalibrated_info(w, h) if self._info is None else self._info.scaled_to(w, h)
-        self.info_pub.publish(camera_info_to_msg(self.factory, self._info, stamp_s, frame_id))
+        publish_while_up(self, self.info_pub, camera_info_to_msg(self.factory, self._info, stamp_s, frame_id))
 
     def destroy_node(self):
         self.stream.stop()

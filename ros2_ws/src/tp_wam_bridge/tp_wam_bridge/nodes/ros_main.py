@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
@@ -41,6 +42,24 @@ def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def publish_while_up(node, publisher, msg) -> bool:
+    """Publish from a node's own thread (capture, simulation, publisher queue); False once ROS is shutting down.
+
+    Ctrl-C shuts the context down from the signal handler before destroy_node() stops the node's threads;
+    a publish in between raises RCLError ("publisher's context is invalid"). That frame is dropped silently
+    (the process is ending); an error while the context is still up is raised as before.
+    """
+    if not node.context.ok():
+        return False
+    try:
+        publisher.publish(msg)
+    except RCLError:
+        if node.context.ok():
+            raise
+        return False
+    return True
 
 
 def exit_with(code: int) -> None:

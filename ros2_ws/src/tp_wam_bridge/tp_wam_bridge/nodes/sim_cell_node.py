@@ -30,7 +30,7 @@ from tp_wam_bridge.msgs.convert import (
     rgb_to_image,
 )
 from tp_wam_bridge.nodes.ros_factory import RclpyFactory
-from tp_wam_bridge.nodes.ros_main import exit_with, run_node
+from tp_wam_bridge.nodes.ros_main import exit_with, publish_while_up, run_node
 from tp_wam_bridge.nodes.ros_params import declare_params, on_set_validator
 from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
 from tp_wam_bridge.serve.launch_plan import recorded
@@ -75,18 +75,18 @@ class SimCellNode(Node):
 
     # ------------------------------------------------------------------ outputs (simulation / camera threads)
     def _publish_clock(self, t_s: float) -> None:
-        self.clock_pub.publish(Clock(clock=make_time(self.factory, t_s)))
+        publish_while_up(self, self.clock_pub, Clock(clock=make_time(self.factory, t_s)))
 
     def _publish_hand_command(self, cmd) -> None:
-        self.hand_pub.publish(hand_command_to_msg(self.factory, cmd))
+        publish_while_up(self, self.hand_pub, hand_command_to_msg(self.factory, cmd))
 
     def _publish_image(self, camera: str, stamp_s: float, rgb) -> None:
         cam, pub = self.image_pubs[camera]
         frame = f"{camera}_optical_frame"
         if cam.transport == "compressed":
-            pub.publish(rgb_to_compressed(self.factory, stamp_s, rgb, "jpeg", 90, frame))
+            publish_while_up(self, pub, rgb_to_compressed(self.factory, stamp_s, rgb, "jpeg", 90, frame))
         else:
-            pub.publish(rgb_to_image(self.factory, stamp_s, rgb, "rgb8", frame))
+            publish_while_up(self, pub, rgb_to_image(self.factory, stamp_s, rgb, "rgb8", frame))
 
     # ------------------------------------------------------------------ recorded streams (replay)
     def _on_recorded_leader(self, msg) -> None:
