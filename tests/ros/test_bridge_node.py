@@ -173,7 +173,8 @@ def test_sim_time_graph_policy_mode_and_a_killed_policy_holds(tmp_path, ros_cont
     assert len(window) >= 0.95 * 1000, f"{len(window)} follower states in 2 s of sim time"
     with probe.lock:
         teleop = [m for _, m in probe.arbitration if start <= stamp_to_s(m.header.stamp) <= start + 2.0]
-    assert len(teleop) >= 10 and all(m.mode == 0 and m.leader_linked for m in teleop), [m.reason for m in teleop if m.mode != 0]
+    changes = [m.reason for m in teleop if m.mode != 0 or not m.leader_linked]
+    assert len(teleop) >= 10 and not changes, changes
 
     # POLICY once chunks flow; the follower moves under the policy's chunks
     assert waiter(lambda: len(chunks) >= 3, 90.0), policy.output()[-3000:]
