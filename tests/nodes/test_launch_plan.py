@@ -66,3 +66,47 @@ def test_launch_files_define_generate_launch_description(path):
 def test_there_are_launch_files_for_real_sim_and_replay():
     names = {p.name for p in LAUNCH_FILES}
     assert {"real_cell.launch.py", "sim_cell.launch.py", "replay.launch.py", "policy.launch.py"} <= names
+
+
+STDLIB_OK = {"launch", "launch_ros", "lifecycle_msgs"}
+
+
+@pytest.mark.parametrize("path", LAUNCH_FILES, ids=lambda p: f"{p.parent.parent.name}/{p.name}")
+def test_launch_files_import_only_launch_launch_ros_and_the_standard_library(path):
+    """`ros2 launch` runs them under ROS's interpreter, which need not see the venv (no rosbags, no torch)."""
+    import sys
+
+    tree = ast.parse(path.read_text(), filename=str(path))
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            imported |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            imported.add((node.module or "").split(".")[0])
+    foreign = {m for m in imported if m not in STDLIB_OK and m not in sys.stdlib_module_names}
+    assert not foreign, f"{path.name} imports {sorted(foreign)}"
+
+
+def test_demo_topics_are_the_converters_list(sim_spec):
+    from tp_policy_node.data.bag_inspect import recording_topics
+    from tp_wam_bridge.cell_spec import load_cell_spec
+    from tp_wam_bridge.serve.launch_plan import demo_topics
+
+    for spec in (sim_spec, load_cell_spec("cell_real")):
+        assert sorted(demo_topics(spec)) == sorted(recording_topics(spec))
+
+
+def test_bag_process_builds_the_ros2_bag_commands(tmp_path):
+    from tp_wam_bridge.config_io import ConfigError
+    from tp_wam_bridge.serve.bag_process import command
+
+    rec = command(["record-demo", "--spec", "cell_sim", "--out", str(tmp_path / "d0"), "--use-sim-time", "true"])
+    assert rec[:3] == ["ros2", "bag", "record"] and "--use-sim-time" in rec and "/cameras/front/image_raw" in rec
+    assert "--use-sim-time" not in command(["record-demo", "--out", str(tmp_path / "d1"), "--use-sim-time", "false"])
+    assert "/recorded/follower/joint_states" in command(["record-replay", "--out", str(tmp_path / "r0")])
+    with pytest.raises(ConfigError, match="exists already"):
+        command(["record-demo", "--out", str(tmp_path)])
+    with pytest.raises(ConfigError, match="not a rosbag2 folder"):
+        command(["play-replay", "--bag", str(tmp_path / "nothing")])
+    with pytest.raises(ValueError, match="rate must be > 0"):
+        command(["play-replay", "--bag", str(tmp_path), "--rate", "0"])

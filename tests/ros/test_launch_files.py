@@ -42,3 +42,99 @@ def test_replay_launch_requires_a_bag():
     desc = load(next(p for p in FILES if p.name == "replay.launch.py"))
     bag = next(a for a in desc.get_launch_arguments() if a.name == "bag")
     assert bag.default_value is None  # required
+
+
+def _port_free(port: int) -> bool:
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def _run_tool(*args, timeout_s=300):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, str(ROOT / "tools" / args[0]), *map(str, args[1:])], capture_output=True,
+                          text=True, timeout=timeout_s, stdin=subprocess.DEVNULL, cwd=ROOT)
+
+
+def test_a_demo_recorded_through_ros2_launch_converts_and_replays(tmp_path, ros_process, waiter):
+    """`ros2 launch tp_wam_bridge sim_cell.launch.py operator:=ph record:=DIR` (the README's step 2, on sim time)
+    records the demo topics with `ros2 bag record`; Ctrl-C ends every process; tools/convert_bags.py converts
+    the bag and tools/replay.py replays it against the simulated WAM within compare_replay's bound."""
+    import json
+    import os
+
+    import h5py
+
+    port = 15900 + os.getpid() % 100
+    bag = tmp_path / "demo_ros"
+    launch_proc = ros_process(["ros2", "launch", "tp_wam_bridge", "sim_cell.launch.py", "operator:=ph", "seed:=3",
+                               f"record:={bag}", f"port:={port}", "use_sim_time:=true", "real_time_factor:=0.5"],
+                              "launch")
+    recorder_log = "Recording..."
+    assert waiter(lambda: recorder_log in launch_proc.output() and "500 Hz loop running" in launch_proc.output(),
+                  120.0), launch_proc.output()[-4000:]
+    # 6 s of simulated time from the recorder's start (the leader's own stamps on sim time)
+    from conftest import ros2
+
+    def sim_now():
+        out = ros2("topic", "echo", "--no-daemon", "--once", "--field", "clock.sec", "/clock", timeout_s=60)
+        return int(out.stdout.split()[0]) if out.returncode == 0 and out.stdout.strip() else None
+
+    t0 = sim_now()
+    assert t0 is not None
+    assert waiter(lambda: (sim_now() or 0) >= t0 + 6, 180.0, period_s=1.0)
+    assert launch_proc.stop(60.0) == 0, launch_proc.output()[-4000:]
+    assert not launch_proc.group_alive(), "processes left behind by the launch"
+    assert _port_free(port)
+    out = launch_proc.output()
+    assert "Traceback" not in out and "context is invalid" not in out, out[-4000:]
+    assert (bag / "metadata.yaml").exists(), out[-3000:]
+
+    data = tmp_path / "demo.hdf5"
+    conv = _run_tool("convert_bags.py", bag, "--spec", "cell_sim", "--out", data, "--min-demo-s", "1.0")
+    assert conv.returncode == 0, conv.stdout[-3000:] + conv.stderr[-3000:]
+    with h5py.File(data, "r") as f:
+        assert len(f["data"]) >= 1, list(f["data"])
+        demo = f["data"][sorted(f["data"])[0]]
+        assert demo["actions"].shape[0] >= 10 and len(demo["timestamps"]) == demo["actions"].shape[0]
+    rep = _run_tool("replay.py", bag, "--spec", "cell_sim", "--json", tmp_path / "replay.json")
+    assert rep.returncode == 0, rep.stdout[-3000:] + rep.stderr[-3000:]
+    report = json.loads((tmp_path / "replay.json").read_text())
+    rms = report["tracking"]["total_rms_rad"]
+    print(f"tools/replay.py on the ROS-recorded demo: tracking rms {rms:.2e} rad")
+    assert rms <= 0.02, report["tracking"]
+
+
+@pytest.mark.parametrize("bad", ["spec:=/nonexistent/cell.yaml", "record:=EXISTING"])
+def test_a_failed_launch_leaves_no_process_behind(bad, tmp_path, ros_process):
+    """A node or the recorder failing at start ends the whole launch (Shutdown on exit): no orphan keeps the
+    simulated arms' UDP port, so the next launch starts."""
+    import os
+
+    port = 15800 + os.getpid() % 100
+    arg = bad.replace("EXISTING", str(tmp_path))
+    launch_proc = ros_process(["ros2", "launch", "tp_wam_bridge", "sim_cell.launch.py", arg, f"port:={port}",
+                               "cameras:=false"], "launch")
+    try:
+        code = launch_proc.proc.wait(120)
+    except Exception:
+        raise AssertionError("the launch kept running after a failure:\n" + launch_proc.output()[-4000:]) from None
+    import time
+
+    deadline = time.monotonic() + 20
+    while launch_proc.group_alive() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not launch_proc.group_alive(), launch_proc.output()[-3000:]
+    assert _port_free(port)
+    out = launch_proc.output()
+    assert "process has died" in out and "shutting down launched system" in out, out[-3000:]
+    assert code is not None

@@ -26,6 +26,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "bag_process = tp_wam_bridge.serve.bag_process:main",
             "bridge = tp_wam_bridge.nodes.bridge_node:main",
             "camera = tp_wam_bridge.nodes.camera_node:main",
             "sim_cell = tp_wam_bridge.nodes.sim_cell_node:main",

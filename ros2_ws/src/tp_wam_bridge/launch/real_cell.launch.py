@@ -9,24 +9,14 @@ bridge for POLICY mode (see docs/ros_bringup.md), and the operator takes over on
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, LogInfo, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import ExecutableInPackage
 
-
-def _record(context):
-    out = LaunchConfiguration("record").perform(context)
-    if not out:
-        return []
-    from tp_policy_node.data.bag_inspect import recording_topics  # the converter's list of demo topics
-    from tp_wam_bridge.cell_spec import load_cell_spec
-    from tp_wam_bridge.serve.launch_plan import bag_record_command
-
-    spec = load_cell_spec(LaunchConfiguration("spec").perform(context))
-    cmd = bag_record_command(out, recording_topics(spec), use_sim_time=False)
-    return [LogInfo(msg=f"recording: {' '.join(cmd)}"), ExecuteProcess(cmd=cmd, output="screen")]
+# Only launch, launch_ros and the standard library here (see sim_cell.launch.py).
 
 
 def generate_launch_description():
@@ -74,6 +64,7 @@ def generate_launch_description():
                 "udp.port": ParameterValue(arg("udp_port"), value_type=int),
                 "udp.local_host": string("udp_local_host"),
             }],
+            on_exit=Shutdown(reason="bridge exited"),
         ),
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
@@ -81,5 +72,10 @@ def generate_launch_description():
             parameters=[{"ckpt": string("ckpt"), "device": string("device"), "spec": string("spec"),
                          "nfe": ParameterValue(arg("nfe"), value_type=int)}],
         ),
-        OpaqueFunction(function=_record),
+        ExecuteProcess(
+            cmd=[ExecutableInPackage("bag_process", "tp_wam_bridge"), "record-demo", "--spec", arg("spec"),
+                 "--out", arg("record")],
+            condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
+            on_exit=Shutdown(reason="the recorder exited"),
+        ),
     ])

@@ -11,42 +11,22 @@ moves). `tools/replay.py BAG` does the same in one process, in lockstep, without
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, LogInfo, OpaqueFunction, TimerAction
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, Shutdown, TimerAction
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node, SetParameter
 from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import ExecutableInPackage
 
-
-def _bag_processes(context):
-    from tp_wam_bridge.cell_spec import load_cell_spec
-    from tp_wam_bridge.serve.launch_plan import (
-        bag_play_command,
-        bag_record_command,
-        replay_record_topics,
-    )
-
-    spec = load_cell_spec(LaunchConfiguration("spec").perform(context))
-    bag = LaunchConfiguration("bag").perform(context)
-    if not bag:
-        raise RuntimeError("replay.launch.py needs bag:=<recorded demo bag>")
-    rate = float(LaunchConfiguration("rate").perform(context))
-    play = bag_play_command(bag, spec, rate=rate)
-    actions = [LogInfo(msg=f"replaying: {' '.join(play)}")]
-    out = LaunchConfiguration("record").perform(context)
-    if out:
-        rec = bag_record_command(out, replay_record_topics(spec), use_sim_time=True)
-        actions += [LogInfo(msg=f"recording the replay: {' '.join(rec)}"), ExecuteProcess(cmd=rec, output="screen")]
-    # Give the simulator, the bridge and the recorder time to come up before the first message.
-    delay = float(LaunchConfiguration("start_delay").perform(context))
-    actions.append(TimerAction(period=delay, actions=[ExecuteProcess(cmd=play, output="screen")]))
-    return actions
+# Only launch, launch_ros and the standard library here (see sim_cell.launch.py): the bag processes and their
+# topic moves come from tp_wam_bridge's `bag_process` (tp_wam_bridge/serve/launch_plan.py).
 
 
 def generate_launch_description():
     arg = LaunchConfiguration
     string = lambda name: ParameterValue(arg(name), value_type=str)  # noqa: E731
     ckpt_given = IfCondition(PythonExpression(["'", arg("ckpt"), "' != ''"]))
+    bag_process = ExecutableInPackage("bag_process", "tp_wam_bridge")
     return LaunchDescription([
         DeclareLaunchArgument("bag", description="the recorded demo (a rosbag2 folder)"),
         DeclareLaunchArgument("spec", default_value="cell_sim", description="cell spec the demo was recorded with"),
@@ -57,7 +37,17 @@ def generate_launch_description():
         DeclareLaunchArgument("record", default_value="", description="record the replay into this bag"),
         DeclareLaunchArgument("bridge_config", default_value="", description="bridge gains/limits YAML"),
         SetParameter(name="use_sim_time", value=True),
-        OpaqueFunction(function=_bag_processes),
+        ExecuteProcess(
+            cmd=[bag_process, "record-replay", "--spec", arg("spec"), "--out", arg("record")],
+            condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
+            on_exit=Shutdown(reason="the recorder exited"),
+        ),
+        # Give the simulator, the bridge and the recorder time to come up before the first message; the
+        # launch ends when the bag has played.
+        TimerAction(period=arg("start_delay"), actions=[ExecuteProcess(
+            cmd=[bag_process, "play-replay", "--spec", arg("spec"), "--bag", arg("bag"), "--rate", arg("rate")],
+            output="screen", on_exit=Shutdown(reason="the replayed bag ended"),
+        )]),
         Node(
             package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
             parameters=[{
@@ -66,10 +56,12 @@ def generate_launch_description():
                 "cameras": False,  # the recorded cameras are replayed
                 "leader": "recorded",  # follows /recorded<leader topic>, where the bag's leader is replayed
             }],
+            on_exit=Shutdown(reason="sim_cell exited"),
         ),
         Node(
             package="tp_wam_bridge", executable="bridge", name="bridge", output="screen",
             parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config")}],
+            on_exit=Shutdown(reason="bridge exited"),
         ),
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",

@@ -10,25 +10,16 @@ With use_sim_time:=true the simulator is the clock (/clock) and may run slower t
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, LogInfo, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node, SetParameter
 from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.substitutions import ExecutableInPackage
 
-
-def _record(context):
-    out = LaunchConfiguration("record").perform(context)
-    if not out:
-        return []
-    from tp_policy_node.data.bag_inspect import recording_topics  # the converter's list of demo topics
-    from tp_wam_bridge.cell_spec import load_cell_spec
-    from tp_wam_bridge.serve.launch_plan import bag_record_command
-
-    spec = load_cell_spec(LaunchConfiguration("spec").perform(context))
-    sim_time = LaunchConfiguration("use_sim_time").perform(context).lower() == "true"
-    cmd = bag_record_command(out, recording_topics(spec), use_sim_time=sim_time)
-    return [LogInfo(msg=f"recording: {' '.join(cmd)}"), ExecuteProcess(cmd=cmd, output="screen")]
+# Launch files import only launch, launch_ros and the standard library: `ros2 launch` runs them under ROS's own
+# interpreter, which need not see the project's venv. What needs the cell spec (the recorder's topic list)
+# runs in tp_wam_bridge's `bag_process` executable. A process of the cell that dies ends the whole launch.
 
 
 def generate_launch_description():
@@ -51,6 +42,8 @@ def generate_launch_description():
         DeclareLaunchArgument("bridge_config", default_value="",
                               description="bridge gains/limits YAML ('' = the built-in defaults)"),
         DeclareLaunchArgument("record", default_value="", description="record the demo topics into this bag"),
+        DeclareLaunchArgument("cameras", default_value="true", description="render and publish the two cameras"),
+        DeclareLaunchArgument("port", default_value="15510", description="UDP port of the simulated arms (127.0.0.1)"),
         SetParameter(name="use_sim_time", value=arg("use_sim_time")),
         Node(
             package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
@@ -60,11 +53,16 @@ def generate_launch_description():
                 "clock": sim_clock,
                 "real_time_factor": ParameterValue(arg("real_time_factor"), value_type=float),
                 "operator": string("operator"),
+                "port": ParameterValue(arg("port"), value_type=int),
+                "cameras": ParameterValue(arg("cameras"), value_type=bool),
             }],
+            on_exit=Shutdown(reason="sim_cell exited"),
         ),
         Node(
             package="tp_wam_bridge", executable="bridge", name="bridge", output="screen",
-            parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config")}],
+            parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config"),
+                         "sim.port": ParameterValue(arg("port"), value_type=int)}],
+            on_exit=Shutdown(reason="bridge exited"),
         ),
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
@@ -72,5 +70,10 @@ def generate_launch_description():
             parameters=[{"ckpt": string("ckpt"), "device": string("device"), "spec": string("spec"),
                          "nfe": ParameterValue(arg("nfe"), value_type=int)}],
         ),
-        OpaqueFunction(function=_record),
+        ExecuteProcess(
+            cmd=[ExecutableInPackage("bag_process", "tp_wam_bridge"), "record-demo", "--spec", arg("spec"),
+                 "--out", arg("record"), "--use-sim-time", arg("use_sim_time")],
+            condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
+            on_exit=Shutdown(reason="the recorder exited"),
+        ),
     ])

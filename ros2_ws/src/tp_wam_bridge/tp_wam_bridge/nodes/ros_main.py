@@ -6,6 +6,8 @@ and one clear line instead of a traceback, like any ROS tool given bad arguments
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
 from collections.abc import Callable
 
@@ -36,12 +38,21 @@ def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name:
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
+            _ignore_interrupts()
             executor.shutdown()
         return 0
     finally:
+        _ignore_interrupts()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _ignore_interrupts() -> None:
+    """Teardown runs to its end: Ctrl-C in a terminal reaches every process of the group, and `ros2 launch`
+    forwards its own SIGINT to its children too, so a node sees a second one while it stops its threads."""
+    with contextlib.suppress(ValueError):  # not the main thread (embedded use): nothing to change
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def publish_while_up(node, publisher, msg) -> bool:

@@ -57,6 +57,17 @@ def replay_record_topics(spec: CellSpec) -> list[str]:
             spec.topics.action_chunk]
 
 
+def demo_topics(spec: CellSpec) -> list[str]:
+    """The topics a demo recording of this cell needs: every topic of the spec, then the action chunk (policy
+    rollouts are recorded the same way). The converter's list (tp_policy_node.data.bag_inspect.
+    recording_topics), computed here without it so the recorder helper needs nothing of the learning side."""
+    topics = [spec.follower.topic, spec.leader.topic, spec.hand.state.topic, spec.hand.applied_topic,
+              spec.hand.command_topic, *(c.topic for c in spec.cameras), spec.topics.arbitration]
+    if spec.topics.action_chunk not in topics:
+        topics.append(spec.topics.action_chunk)
+    return list(dict.fromkeys(topics))
+
+
 def bag_record_command(out: str, topics: list[str], use_sim_time: bool) -> list[str]:
     """`ros2 bag record` of `topics` into `out`, the way tools/record_demo.sh records demos (MCAP, zstd
     chunks); with sim time when the graph runs on /clock. Demo topics: `tp_policy_node.data.bag_inspect.
