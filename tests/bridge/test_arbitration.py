@@ -250,3 +250,59 @@ def test_non_finite_measurements_never_reach_a_command(make_core, kinematic_cell
                 assert v is None or np.all(np.isfinite(v))
     # NaN samples are not fresh: the leader link dropped and the arm holds.
     assert core.mode == Mode.HOLD and not core.arbitration_state().leader_linked
+
+
+def test_the_push_is_read_against_the_law_the_leader_was_under(models):
+    """A late cycle (busy machine): the follower moved on since the last command, the idle leader never felt
+    the newer reference. The push is the residual of the law in force, so that motion is no push; a real
+    push (leader held off the follower) reads kp * offset, as before."""
+    from tp_wam_bridge.cell_io import ArmState
+    from tp_wam_bridge.control.coupling import ARM, TeleopCoupling
+
+    cfg = CFG.teleop
+    coupling = TeleopCoupling(cfg, *models, period_s=0.002)
+    q = READY_Q.copy()
+    t = 0.0
+    for _ in range(200):  # engaged and ramped in (0.25 s), both arms at rest together
+        out = coupling.leader_output(t, ArmState(t, q, np.zeros(7)), ArmState(t, q, np.zeros(7)), active=True)
+        t += 0.002
+    assert out.engaged and out.scale == 1.0 and np.abs(out.push_nm).max() < 1e-6
+    moved = q.copy()
+    moved[3] += 0.01  # the follower's J4 moved 10 mrad during a 20 ms late cycle; the leader is idle
+    late = coupling.leader_output(t + 0.02, ArmState(t, q, np.zeros(7)), ArmState(t, moved, np.zeros(7)), True)
+    assert np.abs(late.push_nm).max() < 1e-6, late.push_nm  # before the fix: kp * 0.01 = 2 N m on J4
+    # a real push: the operator holds the leader 10 mrad off the follower, quasi-statically
+    held = moved.copy()
+    held[3] -= 0.01 + 0.01
+    for k in range(5):
+        out = coupling.leader_output(t + 0.022 + 0.002 * k, ArmState(t, held, np.zeros(7)),
+                                     ArmState(t, moved, np.zeros(7)), True)
+    assert out.push_nm[3] == pytest.approx(np.asarray(cfg.leader_kp)[3] * (held[3] - moved[3]), rel=1e-6)
+    assert ARM == slice(0, 4)
+
+
+def test_a_lagging_follower_with_an_idle_leader_never_takes_over(make_core, sim_spec):
+    """The bridge's cycles come late (one per 10 simulated steps: 50 Hz on a busy machine) while the policy
+    swings the arm: nobody touches the leader, so the push estimate stays well below the takeover threshold
+    and the arm stays in POLICY."""
+    cell = SimCell(SimCellConfig(), sim_spec, seed=0)
+    core = make_core()
+    names = sim_spec.follower.joints
+    amp = np.array([0.3, 0.3, 0.2, 0.4, 0.3, 0.2, 0.3])
+    q0 = cell.follower.q.copy()
+    max_takeover, command = 0.0, None
+    for k in range(3000):  # 6 s
+        st = cell.state()
+        if k % 50 == 0 and k >= 100:
+            rows_t = st.t_s + (np.arange(16) - 1) * 0.1
+            rows = q0 + amp * np.sin(2 * np.pi * 0.25 * (rows_t[:, None] - 0.2))
+            core.on_chunk(ChunkData(st.t_s, names, rows, 0.1, 2, 8, k, 0.02))
+        if k == 110:
+            core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+        if k % 10 == 0:
+            command = core.control(st)
+        cell.step(command)
+        if core.mode == Mode.POLICY:
+            max_takeover = max(max_takeover, core.takeover.takeover)
+    assert core.mode == Mode.POLICY, core.arbitration_state().reason
+    assert max_takeover < 0.4, max_takeover  # measured 0.33; read against the newest follower state: 0.49

@@ -94,7 +94,8 @@ def test_first_policy_setpoint_is_the_measured_state(make_core, sim_spec):
 
     cell = SimCell(SimCellConfig(), sim_spec, seed=0)
     core = make_core()
-    push = np.array([6.0, 4.0, 0.0, 2.0, 0.0, 0.0, 0.0])  # the operator pushes the leader: both arms move
+    # the operator pushes the leader, below the takeover threshold (5.9, 4.5, 2.6, 1.9 N m): both arms move
+    push = np.array([4.5, 3.0, 0.0, 1.2, 0.0, 0.0, 0.0])
     for _ in range(300):
         cell.step(core.control(cell.state()), push)
     assert core.mode == Mode.TELEOP

@@ -306,3 +306,9 @@ def ros2(*args, timeout_s: float = 60.0):
 
     return subprocess.run(["ros2", *map(str, args)], capture_output=True, text=True, timeout=timeout_s,
                           stdin=subprocess.DEVNULL)
+
+
+@pytest.fixture(scope="session")
+def ros2_cli():
+    """ros2(*args, timeout_s=60) -> CompletedProcess: a `ros2` CLI call without the daemon."""
+    return ros2

@@ -65,7 +65,7 @@ def _run_tool(*args, timeout_s=300):
                           text=True, timeout=timeout_s, stdin=subprocess.DEVNULL, cwd=ROOT)
 
 
-def test_a_demo_recorded_through_ros2_launch_converts_and_replays(tmp_path, ros_process, waiter):
+def test_a_demo_recorded_through_ros2_launch_converts_and_replays(tmp_path, ros_process, waiter, ros2_cli):
     """`ros2 launch tp_wam_bridge sim_cell.launch.py operator:=ph record:=DIR` (the README's step 2, on sim time)
     records the demo topics with `ros2 bag record`; Ctrl-C ends every process; tools/convert_bags.py converts
     the bag and tools/replay.py replays it against the simulated WAM within compare_replay's bound."""
@@ -83,10 +83,9 @@ def test_a_demo_recorded_through_ros2_launch_converts_and_replays(tmp_path, ros_
     assert waiter(lambda: recorder_log in launch_proc.output() and "500 Hz loop running" in launch_proc.output(),
                   120.0), launch_proc.output()[-4000:]
     # 6 s of simulated time from the recorder's start (the leader's own stamps on sim time)
-    from conftest import ros2
 
     def sim_now():
-        out = ros2("topic", "echo", "--no-daemon", "--once", "--field", "clock.sec", "/clock", timeout_s=60)
+        out = ros2_cli("topic", "echo", "--no-daemon", "--once", "--field", "clock.sec", "/clock", timeout_s=60)
         return int(out.stdout.split()[0]) if out.returncode == 0 and out.stdout.strip() else None
 
     t0 = sim_now()

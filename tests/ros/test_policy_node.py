@@ -238,16 +238,17 @@ def test_a_checkpoint_for_another_cell_is_refused(recorded, ckpt, ros_context, s
     assert node.params is None
 
 
-def test_lifecycle_through_ros2_lifecycle_set(recorded, ckpt, ros_context, spinner, waiter, bag_player, ros_process):
+def test_lifecycle_through_ros2_lifecycle_set(recorded, ckpt, ros_context, spinner, waiter, bag_player, ros_process,
+                                              ros2_cli):
     """`ros2 run tp_policy_node policy` with autostart:=false, driven by `ros2 lifecycle set` like the README:
     configure, activate (chunks of 16 rows at 10 Hz of the recorded clock), deactivate (none), cleanup,
     shutdown; Ctrl-C ends it cleanly."""
-    from conftest import ros2
     from tp_msgs.msg import ActionChunk
 
     from tp_wam_bridge.msgs.convert import msg_to_chunk
     from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
 
+    ros2 = ros2_cli
     spec, bag, _ = recorded
     probe = spinner.add(rclpy.create_node("lifecycle_probe", context=ros_context))
     chunks, lock = [], threading.Lock()
