@@ -170,7 +170,8 @@ def test_sim_time_graph_policy_mode_and_a_killed_policy_holds(tmp_path, ros_cont
     start = stamps()[-1]
     assert waiter(lambda: stamps()[-1] >= start + 2.0, 60.0)
     window = [t for t in stamps() if start < t <= start + 2.0]
-    assert len(window) >= 0.95 * 1000, f"{len(window)} follower states in 2 s of sim time"
+    # 1000 nominal; a lockstep wait that times out (0.1 s of wall time) lets the arms step without a cycle
+    assert len(window) >= 0.8 * 1000, f"{len(window)} follower states in 2 s of sim time"
     with probe.lock:
         teleop = [m for _, m in probe.arbitration if start <= stamp_to_s(m.header.stamp) <= start + 2.0]
     changes = [m.reason for m in teleop if m.mode != 0 or not m.leader_linked]

@@ -86,4 +86,4 @@ def test_camera_process_stops_cleanly_on_ctrl_c(tmp_path, ros_process, waiter):
         assert waiter(lambda cam=cam: "looping" in cam.output(), 60.0), cam.output()[-2000:]  # publishing
         assert cam.stop() == 0
         out = cam.output()
-        assert "RCLError" not in out and "context is invalid" not in out and "Traceback" not in out, out[-3000:]
+        assert "RCLError" not in out and "Failed to publish:" not in out and "Traceback" not in out, out[-3000:]

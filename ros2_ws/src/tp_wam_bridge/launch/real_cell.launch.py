@@ -77,5 +77,6 @@ def generate_launch_description():
                  "--out", arg("record")],
             condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
             on_exit=Shutdown(reason="the recorder exited"),
+            sigterm_timeout="30",  # the recorder flushes its cache on Ctrl-C: give it time on a busy machine
         ),
     ])

@@ -41,6 +41,7 @@ def generate_launch_description():
             cmd=[bag_process, "record-replay", "--spec", arg("spec"), "--out", arg("record")],
             condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
             on_exit=Shutdown(reason="the recorder exited"),
+            sigterm_timeout="30",  # the recorder flushes its cache on Ctrl-C: give it time on a busy machine
         ),
         # Give the simulator, the bridge and the recorder time to come up before the first message; the
         # launch ends when the bag has played.

@@ -49,7 +49,7 @@ class CameraNode(Node):
             self.plan.rate_hz,
             self._publish,
             stamp_fn=self._now_s,
-            log_fn=self.get_logger().info,
+            log_fn=self._log_while_up,
         )
         self.get_logger().info(
             f"camera {self.stream.capture.source.describe()} -> {self.plan.raw_topic} at "
@@ -57,6 +57,10 @@ class CameraNode(Node):
         )
         self.stream.start()
         self.context.on_shutdown(self.stream.stop)  # the capture thread ends with the context (Ctrl-C)
+
+    def _log_while_up(self, text: str) -> None:
+        if self.context.ok():  # the capture thread may report a last event while Ctrl-C tears ROS down
+            self.get_logger().info(text)
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

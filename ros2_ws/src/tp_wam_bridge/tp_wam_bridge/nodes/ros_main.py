@@ -37,6 +37,11 @@ def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name:
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except RCLError:
+            # Ctrl-C shut the context down under a spinning executor ("failed to initialize wait set: the
+            # given context is not valid"): that is the shutdown, not an error.
+            if node.context.ok():
+                raise
         finally:
             _ignore_interrupts()
             executor.shutdown()
