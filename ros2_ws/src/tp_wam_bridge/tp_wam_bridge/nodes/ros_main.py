@@ -6,10 +6,13 @@ and one clear line instead of a traceback, like any ROS tool given bad arguments
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
 from collections.abc import Callable
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 
@@ -34,13 +37,45 @@ def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name:
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except RCLError:
+            # Ctrl-C shut the context down under a spinning executor ("failed to initialize wait set: the
+            # given context is not valid"): that is the shutdown, not an error.
+            if node.context.ok():
+                raise
         finally:
+            _ignore_interrupts()
             executor.shutdown()
         return 0
     finally:
+        _ignore_interrupts()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _ignore_interrupts() -> None:
+    """Teardown runs to its end: Ctrl-C in a terminal reaches every process of the group, and `ros2 launch`
+    forwards its own SIGINT to its children too, so a node sees a second one while it stops its threads."""
+    with contextlib.suppress(ValueError):  # not the main thread (embedded use): nothing to change
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def publish_while_up(node, publisher, msg) -> bool:
+    """Publish from a node's own thread (capture, simulation, publisher queue); False once ROS is shutting down.
+
+    Ctrl-C shuts the context down from the signal handler before destroy_node() stops the node's threads;
+    a publish in between raises RCLError ("publisher's context is invalid"). That frame is dropped silently
+    (the process is ending); an error while the context is still up is raised as before.
+    """
+    if not node.context.ok():
+        return False
+    try:
+        publisher.publish(msg)
+    except RCLError:
+        if node.context.ok():
+            raise
+        return False
+    return True
 
 
 def exit_with(code: int) -> None:

@@ -11,6 +11,10 @@ follows recorded joint states (replay.launch.py). The runtime is tp_wam_bridge.s
 
 from __future__ import annotations
 
+import time
+
+from rclpy.clock import Clock as RclpyClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CompressedImage, Image, JointState
@@ -26,7 +30,7 @@ from tp_wam_bridge.msgs.convert import (
     rgb_to_image,
 )
 from tp_wam_bridge.nodes.ros_factory import RclpyFactory
-from tp_wam_bridge.nodes.ros_main import exit_with, run_node
+from tp_wam_bridge.nodes.ros_main import exit_with, publish_while_up, run_node
 from tp_wam_bridge.nodes.ros_params import declare_params, on_set_validator
 from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
 from tp_wam_bridge.serve.launch_plan import recorded
@@ -60,7 +64,8 @@ class SimCellNode(Node):
             self.create_subscription(JointState, follower_topic, self._on_recorded_follower, reliable(100))
             log.info(f"leader follows {leader_topic}")
         self.runtime.start()
-        self.create_timer(1.0, self._watch)
+        self._rtf_mark = (time.monotonic(), self.runtime.t_s)
+        self.create_timer(1.0, self._watch, clock=RclpyClock(clock_type=ClockType.STEADY_TIME))  # wall: sees a stall
         host, port = self.runtime.address
         log.info(f"simulated cell {spec.name} (seed {p.seed}) serving the bridge on {host}:{port}, clock {p.clock}"
                  f"{', cameras ' + ', '.join(self.image_pubs) if self.image_pubs else ''}")
@@ -70,18 +75,18 @@ class SimCellNode(Node):
 
     # ------------------------------------------------------------------ outputs (simulation / camera threads)
     def _publish_clock(self, t_s: float) -> None:
-        self.clock_pub.publish(Clock(clock=make_time(self.factory, t_s)))
+        publish_while_up(self, self.clock_pub, Clock(clock=make_time(self.factory, t_s)))
 
     def _publish_hand_command(self, cmd) -> None:
-        self.hand_pub.publish(hand_command_to_msg(self.factory, cmd))
+        publish_while_up(self, self.hand_pub, hand_command_to_msg(self.factory, cmd))
 
     def _publish_image(self, camera: str, stamp_s: float, rgb) -> None:
         cam, pub = self.image_pubs[camera]
         frame = f"{camera}_optical_frame"
         if cam.transport == "compressed":
-            pub.publish(rgb_to_compressed(self.factory, stamp_s, rgb, "jpeg", 90, frame))
+            publish_while_up(self, pub, rgb_to_compressed(self.factory, stamp_s, rgb, "jpeg", 90, frame))
         else:
-            pub.publish(rgb_to_image(self.factory, stamp_s, rgb, "rgb8", frame))
+            publish_while_up(self, pub, rgb_to_image(self.factory, stamp_s, rgb, "rgb8", frame))
 
     # ------------------------------------------------------------------ recorded streams (replay)
     def _on_recorded_leader(self, msg) -> None:
@@ -106,8 +111,18 @@ class SimCellNode(Node):
         if rt.error is not None:
             log.error(f"the simulated cell stopped: {rt.error}", throttle_duration_sec=10.0)
         if rt.behind_s > 0.05:
-            log.warning(f"the simulation runs {rt.behind_s * 1000:.0f} ms behind its schedule: lower "
-                        "real_time_factor or use clock:=sim", throttle_duration_sec=10.0)
+            log.warning(f"real time is not held: the simulation runs {rt.behind_s * 1000:.0f} ms behind its "
+                        "schedule and the bridge sees late states; on a busy machine run the cell on sim time "
+                        "(use_sim_time:=true) with a lower real_time_factor", throttle_duration_sec=10.0)
+        wall0, sim0 = self._rtf_mark
+        wall1, sim1 = time.monotonic(), rt.t_s
+        if wall1 - wall0 >= 10.0:
+            self._rtf_mark = (wall1, sim1)
+            rt.real_time_factor = (sim1 - sim0) / (wall1 - wall0)
+            if self.params.clock == "sim" and rt.real_time_factor < 0.8 * self.params.real_time_factor:
+                log.info(f"sim time runs at {rt.real_time_factor:.2f} x real time (asked "
+                         f"{self.params.real_time_factor:g}): the graph keeps up with the simulation only this "
+                         f"fast (lockstep waits {rt.server.counters.lockstep_timeouts} timed out)")
 
     def destroy_node(self):
         self.runtime.stop()
