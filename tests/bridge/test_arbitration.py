@@ -305,4 +305,7 @@ def test_a_lagging_follower_with_an_idle_leader_never_takes_over(make_core, sim_
         if core.mode == Mode.POLICY:
             max_takeover = max(max_takeover, core.takeover.takeover)
     assert core.mode == Mode.POLICY, core.arbitration_state().reason
-    assert max_takeover < 0.4, max_takeover  # measured 0.33; read against the newest follower state: 0.49
+    # 1.0 is the takeover threshold. Measured 0.46 with the executor's tracking law (0.33 with the plain PD: the
+    # follower now tracks the swing closely, so the leader trailing it reads more); read against the newest
+    # follower state instead of the leader's last command: 0.49 with the plain PD.
+    assert max_takeover < 0.6, max_takeover
