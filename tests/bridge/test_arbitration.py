@@ -204,6 +204,16 @@ def test_decide_mode_priorities():
     assert decide_mode(Mode.HOLD, False, ArbitrationInputs(**base))[0] == Mode.HOLD
 
 
+def _swing_policy(core, st, k, names, q0, amp):
+    """Every 0.1 s from step 100 a chunk that swings the arm around q0 (0.25 Hz, amplitude amp); POLICY at 110."""
+    if k % 50 == 0 and k >= 100:
+        rows_t = st.t_s + (np.arange(16) - 1) * 0.1
+        rows = q0 + amp * np.sin(2 * np.pi * 0.25 * (rows_t[:, None] - 0.2))
+        core.on_chunk(ChunkData(st.t_s, names, rows, 0.1, 2, 8, k, 0.02))
+    if k == 110:
+        core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+
+
 def test_a_moving_policy_is_not_mistaken_for_a_takeover(make_core, sim_spec):
     """Nobody touches the leader while the policy swings the arm: the leader's own inertia and friction,
     dragged along by the coupling, must not read as an operator push."""
@@ -216,12 +226,7 @@ def test_a_moving_policy_is_not_mistaken_for_a_takeover(make_core, sim_spec):
     leader_travel = 0.0
     for k in range(2000):  # 4 s
         st = cell.state()
-        if k % 50 == 0 and k >= 100:
-            rows_t = st.t_s + (np.arange(16) - 1) * 0.1
-            rows = q0 + amp * np.sin(2 * np.pi * 0.25 * (rows_t[:, None] - 0.2))
-            core.on_chunk(ChunkData(st.t_s, names, rows, 0.1, 2, 8, k, 0.02))
-        if k == 110:
-            core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+        _swing_policy(core, st, k, names, q0, amp)
         cell.step(core.control(st))
         if core.mode == Mode.POLICY:
             min_authority = min(min_authority, core.arbitration_state().policy_authority)
@@ -293,12 +298,7 @@ def test_a_lagging_follower_with_an_idle_leader_never_takes_over(make_core, sim_
     max_takeover, command = 0.0, None
     for k in range(3000):  # 6 s
         st = cell.state()
-        if k % 50 == 0 and k >= 100:
-            rows_t = st.t_s + (np.arange(16) - 1) * 0.1
-            rows = q0 + amp * np.sin(2 * np.pi * 0.25 * (rows_t[:, None] - 0.2))
-            core.on_chunk(ChunkData(st.t_s, names, rows, 0.1, 2, 8, k, 0.02))
-        if k == 110:
-            core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+        _swing_policy(core, st, k, names, q0, amp)
         if k % 10 == 0:
             command = core.control(st)
         cell.step(command)

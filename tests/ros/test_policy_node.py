@@ -41,23 +41,14 @@ def make_policy_node(ctx, ckpt_path, **extra):
     return PolicyNode(context=ctx, parameter_overrides=overrides)
 
 
-def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_context, spinner, waiter, bag_player):
-    """On sim time, fed the recorded messages without loss: a chunk per 0.1 s tick, each equal to the policy run
-    offline on the same bag at the same tick (exactly: same messages, same observation, same network)."""
-    from rclpy.lifecycle import TransitionCallbackReturn
+def _chunk_probe(name, bag, ros_context, spinner, bag_player):
+    """A node that collects /tp/action_chunk (as ChunkData, under a lock) and plays `bag` to the policy."""
     from tp_msgs.msg import ActionChunk
 
-    from tp_policy_node.data.bag_reader import BagSource
-    from tp_policy_node.data.resampler import Resampler
-    from tp_policy_node.policy.policy import Policy
-    from tp_policy_node.serve.inputs import PolicyInputs, input_routes
-    from tp_policy_node.serve.params import topic_defaults
     from tp_wam_bridge.msgs.convert import msg_to_chunk
-    from tp_wam_bridge.msgs.typestore import jazzy_typestore
     from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
 
-    spec, bag, _ = recorded
-    probe = spinner.add(rclpy.create_node("probe", context=ros_context))
+    probe = spinner.add(rclpy.create_node(name, context=ros_context))
     chunks, lock = [], threading.Lock()
 
     def on_chunk(msg):
@@ -66,6 +57,23 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
 
     probe.create_subscription(ActionChunk, "/tp/action_chunk", on_chunk, reliable(10))
     player = bag_player(probe, bag, lambda t: sensor_data() if t.startswith("/cameras") else reliable(100))
+    return probe, chunks, lock, player
+
+
+def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_context, spinner, waiter, bag_player):
+    """On sim time, fed the recorded messages without loss: a chunk per 0.1 s tick, each equal to the policy run
+    offline on the same bag at the same tick (exactly: same messages, same observation, same network)."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    from tp_policy_node.data.bag_reader import BagSource
+    from tp_policy_node.data.resampler import Resampler
+    from tp_policy_node.policy.policy import Policy
+    from tp_policy_node.serve.inputs import PolicyInputs, input_routes
+    from tp_policy_node.serve.params import topic_defaults
+    from tp_wam_bridge.msgs.typestore import jazzy_typestore
+
+    spec, bag, _ = recorded
+    probe, chunks, lock, player = _chunk_probe("probe", bag, ros_context, spinner, bag_player)
     node = spinner.add(make_policy_node(ros_context, ckpt))
     ticks_run, expected, tick = [0], [0], node._tick
 
@@ -243,22 +251,11 @@ def test_lifecycle_through_ros2_lifecycle_set(recorded, ckpt, ros_context, spinn
     """`ros2 run tp_policy_node policy` with autostart:=false, driven by `ros2 lifecycle set` like the README:
     configure, activate (chunks of 16 rows at 10 Hz of the recorded clock), deactivate (none), cleanup,
     shutdown; Ctrl-C ends it cleanly."""
-    from tp_msgs.msg import ActionChunk
 
-    from tp_wam_bridge.msgs.convert import msg_to_chunk
-    from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
 
     ros2 = ros2_cli
     spec, bag, _ = recorded
-    probe = spinner.add(rclpy.create_node("lifecycle_probe", context=ros_context))
-    chunks, lock = [], threading.Lock()
-
-    def on_chunk(msg):
-        with lock:
-            chunks.append(msg_to_chunk(msg))
-
-    probe.create_subscription(ActionChunk, "/tp/action_chunk", on_chunk, reliable(10))
-    player = bag_player(probe, bag, lambda t: sensor_data() if t.startswith("/cameras") else reliable(100))
+    probe, chunks, lock, player = _chunk_probe("lifecycle_probe", bag, ros_context, spinner, bag_player)
     policy = ros_process(["ros2", "run", "tp_policy_node", "policy", "--ros-args", "-p", f"ckpt:={ckpt}",
                           "-p", "autostart:=false", "-p", "nfe:=2", "-p", "use_sim_time:=true"], "policy")
 
