@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tp_policy_node.checkpoint import CheckpointError
+from tp_policy_node.checkpoint import CheckpointError, read_policy_meta, resolve_checkpoint_dir
 from tp_policy_node.data.task import TaskMismatchError, check_task, checkpoint_task
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.evaluation.episode import EpisodeResult, run_episode
@@ -196,13 +196,15 @@ def evaluate(
     Raises CheckpointError for a checkpoint that does not fit the cell and HeldOutError for seeds it saw.
     """
     spec, sim_config, bridge_config = resolve_cell(spec, sim_config, bridge_config)
-    # Refuses a mismatching checkpoint up front; builds the int8 export once here, before any worker loads it.
-    policy = policy or load_policy(ckpt, spec, config.threads, config.backend)
-    trained_task = checkpoint_task(policy.meta)
+    # The task from policy.json alone, so a checkpoint of another task is refused before any (int8) export is built.
+    meta = policy.meta if policy is not None else read_policy_meta(resolve_checkpoint_dir(ckpt))
+    trained_task = checkpoint_task(meta)
     try:
         task_notes = check_task(trained_task, sim_config.task, f"checkpoint {ckpt}")
     except TaskMismatchError as exc:
         raise CheckpointError(str(exc)) from None
+    # Refuses a mismatching checkpoint up front; builds the int8 export once here, before any worker loads it.
+    policy = policy or load_policy(ckpt, spec, config.threads, config.backend)
     seeds = config.episode_seeds()
     seed_check = check_held_out(seeds, checkpoint_demo_seeds(policy.meta), config.allow_demo_seeds)
     out = Path(out_dir) if out_dir is not None else None
