@@ -96,6 +96,22 @@ class WindowDataset:
         }
         return out
 
+    def still_windows(self, threshold: float) -> np.ndarray:
+        """(N,) bool: windows whose whole future stays within `threshold` (normalized units, every dimension,
+        hand commands included) of the newest known state: a still history followed by a still future."""
+        o = self.layout.windows.overlap
+        newest = self.states[self.src_idx[:, -1]][:, None, :]
+        future = self.states[self.tgt_idx[:, o:]]
+        return np.abs(future - newest).max(axis=(1, 2)) < threshold
+
+    def keep_only(self, keep: np.ndarray) -> None:
+        """Drop the windows where `keep` (N,) is False (the arrays they index stay: other windows share rows)."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != (len(self),) or not keep.any():
+            raise ValueError(f"keep mask of shape {keep.shape} for {len(self)} windows keeps nothing or mismatches")
+        self.src_idx, self.tgt_idx, self.obs_idx = self.src_idx[keep], self.tgt_idx[keep], self.obs_idx[keep]
+        self.ticks = self.ticks[keep]
+
     def pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """All (x0, x1) pairs, normalized: (N, H, D) each (static coupling cost)."""
         return self.states[self.src_idx], self.states[self.tgt_idx]

@@ -4,7 +4,8 @@ Input per step: images {camera: (B, To, h, w, 3) uint8} at the encoder's input s
 resize with the same function, policy/processing.py), the low-dim window (B, To, L) normalized, and optionally
 the last S normalized states (B, S, D) for baselines that condition on the history. Output: one flat
 conditioning vector c = concat over the To frames of [camera features..., low-dim] (+ states), as Diffusion
-Policy flattens its observation features over time. Random crop in training (offsets drawn by the trainer, so
+Policy flattens its observation features over time; optionally (`cond_hidden`) an MLP maps that vector to the
+FiLM input, as a state-only FiLM-MLP passes its low-dim observation through an encoder first. Random crop in training (offsets drawn by the trainer, so
 DDP ranks and resumed runs crop alike), centre crop at inference.
 """
 
@@ -31,6 +32,7 @@ class ObservationEncoder(nn.Module):
         stages: int = 4,
         num_keypoints: int = 32,
         feature_dim: int = 64,
+        cond_hidden: Sequence[int] = (),
     ):
         super().__init__()
         self.cameras = tuple(cameras)
@@ -47,7 +49,14 @@ class ObservationEncoder(nn.Module):
             {cam: ResNetImageEncoder(width, stages, num_keypoints, feature_dim) for cam in self.cameras}
         )
         self.feature_dim = feature_dim
-        self.out_dim = obs_window * (len(self.cameras) * feature_dim + low_dim) + state_cond_dim
+        self.raw_dim = obs_window * (len(self.cameras) * feature_dim + low_dim) + state_cond_dim
+        layers: list[nn.Module] = []
+        width = self.raw_dim
+        for hidden in cond_hidden if self.raw_dim else ():
+            layers += [nn.Linear(width, hidden), nn.LayerNorm(hidden), nn.Mish()]
+            width = hidden
+        self.cond_mlp = nn.Sequential(*layers) if layers else None
+        self.out_dim = width
 
     def crop_range(self, cam: str) -> tuple[int, int]:
         """Largest valid crop offset (rows, cols) of a camera."""
@@ -99,7 +108,8 @@ class ObservationEncoder(nn.Module):
             cond.append(torch.cat(parts, dim=-1).reshape(parts[0].shape[0], -1))
         if self.state_cond_dim:
             cond.append(state_cond.reshape(state_cond.shape[0], -1))
-        return torch.cat(cond, dim=-1)
+        vector = torch.cat(cond, dim=-1)
+        return vector if self.cond_mlp is None else self.cond_mlp(vector)
 
     def forward(
         self,

@@ -59,6 +59,24 @@ class UNetConfig:
 
 
 @dataclass(frozen=True)
+class FiLMMLPConfig:
+    """The drift network when `network: film_mlp` (models/film_mlp.py)."""
+
+    width: int = 512
+    blocks: int = 3
+    time_embed_dim: int = 64
+    dropout: float = 0.0
+
+    def validate(self) -> None:
+        if self.width < 1 or self.blocks < 1:
+            raise ConfigError("width", f"width and blocks must be >= 1, got {self.width}, {self.blocks}")
+        if self.time_embed_dim % 2:
+            raise ConfigError("time_embed_dim", f"must be even, got {self.time_embed_dim}")
+        if not 0 <= self.dropout < 1:
+            raise ConfigError("dropout", f"must be in [0, 1), got {self.dropout}")
+
+
+@dataclass(frozen=True)
 class EncoderConfig:
     width: int = 64  # ResNet-18 base width (64 = the real ResNet-18)
     stages: int = 4
@@ -66,10 +84,15 @@ class EncoderConfig:
     feature_dim: int = 64  # per camera and frame
     resize: tuple[int, int] | None = None  # (h, w) the policy images are resized to first; None = as stored
     crop: tuple[int, int] | None = (84, 84)  # (h, w) random crop in training, centre crop at inference; None = none
+    # Hidden widths of an MLP (Linear-LayerNorm-Mish per layer) that maps the assembled conditioning vector (camera
+    # features, low-dim, states) to the FiLM input; () = the vector enters FiLM raw, as in Diffusion Policy.
+    cond_hidden: tuple[int, ...] = ()
 
     def validate(self) -> None:
         if self.width < 1 or not 1 <= self.stages <= 4:
             raise ConfigError("width", f"width must be >= 1 and stages 1..4, got {self.width}, {self.stages}")
+        if any(h < 1 for h in self.cond_hidden):
+            raise ConfigError("cond_hidden", f"every width must be >= 1, got {list(self.cond_hidden)}")
 
 
 @dataclass(frozen=True)
@@ -82,7 +105,9 @@ class InferenceConfig:
 @dataclass(frozen=True)
 class PolicyConfig:
     method: MethodConfig = field(default_factory=MethodConfig)
+    network: Literal["unet", "film_mlp"] = "unet"  # the drift / noise network: `unet` or `film_mlp` below
     unet: UNetConfig = field(default_factory=UNetConfig)
+    film_mlp: FiLMMLPConfig = field(default_factory=FiLMMLPConfig)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     # How many of the newest normalized states enter the conditioning vector. None: 0 for temporal (it sees the

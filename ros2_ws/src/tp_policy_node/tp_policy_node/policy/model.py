@@ -14,6 +14,7 @@ from torch import nn
 
 from tp_policy_node.data.layout import DataLayout
 from tp_policy_node.generative.base import Field, GenerativeMethod, SampleResult, make_method
+from tp_policy_node.models.film_mlp import FiLMMLP
 from tp_policy_node.models.obs_encoder import ObservationEncoder
 from tp_policy_node.models.unet1d import ConditionalUnet1D
 from tp_policy_node.policy.config import PolicyConfig
@@ -53,18 +54,28 @@ class PolicyModel(nn.Module):
             stages=enc.stages,
             num_keypoints=enc.num_keypoints,
             feature_dim=enc.feature_dim,
+            cond_hidden=enc.cond_hidden,
         )
-        u = config.unet
-        self.net = ConditionalUnet1D(
-            sample_dim=d,
-            source_dim=d if self.method.uses_history_source else 0,
-            obs_dim=self.encoder.out_dim,
-            time_embed_dim=u.time_embed_dim,
-            down_dims=u.down_dims,
-            kernel_size=u.kernel_size,
-            n_groups=u.n_groups,
-            time_scale=u.time_scale,
-        )
+        source_dim = d if self.method.uses_history_source else 0
+        if config.network == "film_mlp":
+            m = config.film_mlp
+            self.net = FiLMMLP(
+                horizon=w.horizon, sample_dim=d, source_dim=source_dim, obs_dim=self.encoder.out_dim,
+                width=m.width, blocks=m.blocks, time_embed_dim=m.time_embed_dim,
+                time_scale=config.unet.time_scale, dropout=m.dropout,
+            )
+        else:
+            u = config.unet
+            self.net = ConditionalUnet1D(
+                sample_dim=d,
+                source_dim=source_dim,
+                obs_dim=self.encoder.out_dim,
+                time_embed_dim=u.time_embed_dim,
+                down_dims=u.down_dims,
+                kernel_size=u.kernel_size,
+                n_groups=u.n_groups,
+                time_scale=u.time_scale,
+            )
 
     # ------------------------------------------------------------------ parts
     def parameter_counts(self) -> dict[str, int]:

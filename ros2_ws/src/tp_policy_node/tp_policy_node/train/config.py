@@ -25,6 +25,24 @@ from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dic
 
 
 @dataclass(frozen=True)
+class StillConfig:
+    """Down-weighting of still windows: the operator's pauses and dwells make "still history -> still future"
+    the most common pattern of teleop demos, and a policy that learns it copies its own still history closed
+    loop. A training window is still when its whole future stays within `threshold` (normalized state units, every
+    dimension, so a hand command in the future keeps the window) of the newest state; `keep_fraction` of
+    those are kept (a seeded subset), the rest are not sampled. threshold 0 = off."""
+
+    threshold: float = 0.0
+    keep_fraction: float = 1.0
+
+    def validate(self) -> None:
+        if self.threshold < 0:
+            raise ConfigError("threshold", f"must be >= 0, got {self.threshold}")
+        if not 0 <= self.keep_fraction <= 1:
+            raise ConfigError("keep_fraction", f"must be in [0, 1], got {self.keep_fraction}")
+
+
+@dataclass(frozen=True)
 class DataConfig:
     path: str = ""  # the dataset HDF5 file
     robomimic: RobomimicKeys | None = None  # for a genuine Robomimic file: which obs keys are what
@@ -33,6 +51,7 @@ class DataConfig:
     use_file_splits: bool = True  # honour the file's /mask/train and /mask/valid when both exist
     max_demos: int | None = None  # use only the first N demos (data-efficiency studies)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
+    still: StillConfig = field(default_factory=StillConfig)  # training windows only; validation keeps all
 
     def validate(self) -> None:
         if not 0 <= self.valid_fraction < 1:

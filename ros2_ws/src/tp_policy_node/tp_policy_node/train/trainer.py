@@ -182,6 +182,7 @@ class Trainer:
             )
         sizes = encoder_image_size(self.layout, cfg.policy.encoder)
         self.train_set = WindowDataset(train_demos, self.layout, self.state_norm, self.low_norm, sizes)
+        self.still_dropped = self._drop_still_windows(self.train_set)
         self.valid_set = (
             WindowDataset(valid_demos, self.layout, self.state_norm, self.low_norm, sizes) if valid_demos else None
         )
@@ -205,6 +206,17 @@ class Trainer:
                                     else None)
             if self.ctx.enabled else None
         )
+
+    def _drop_still_windows(self, dataset: WindowDataset) -> int:
+        """Apply data.still to the training windows; returns how many were dropped."""
+        still_cfg = self.config.data.still
+        if still_cfg.threshold <= 0 or still_cfg.keep_fraction >= 1:
+            return 0
+        still = dataset.still_windows(still_cfg.threshold)
+        draw = np.random.default_rng([self.config.data.split_seed, 17]).random(len(dataset))
+        keep = ~still | (draw < still_cfg.keep_fraction)
+        dataset.keep_only(keep)
+        return int((~keep).sum())
 
     def _load_resume(self, meta: dict) -> None:
         path = self.resume_from
@@ -299,6 +311,7 @@ class Trainer:
                 "train_demos": self.train_names,
                 "valid_demos": self.valid_names,
                 "train_windows": len(self.train_set),
+                "still_windows_dropped": self.still_dropped,
             },
             "train": {"preset": cfg.preset, "seed": cfg.seed, "batch_size": cfg.batch_size, "steps": cfg.steps},
         }

@@ -1,0 +1,120 @@
+"""A FiLM-conditioned residual MLP drift network over the flattened chunk (the U-Net's state-only rival).
+
+The chunk is short (16 rows of 9 values), so a plain MLP over the whole flattened chunk sees every row at once
+where the U-Net builds that view through three levels of kernel-5 convolutions. Issue 17 measured such a network
+(1M parameters, a 2-layer encoder of the low-dim conditioning) well ahead of the cpu-preset U-Net per training
+step on a state-only benchmark; this file is that test-bed, built into the library so both are compared on the
+same data, windows, steps and batch, and selectable as `policy.network: film_mlp`.
+
+Same interface as ConditionalUnet1D (`time_film`, `obs_film`, `combine_film`, `forward_with_film`,
+`film_blocks`), so the policy's hoisted inference (observation FiLM once per step, time FiLM cached per grid
+point) and the ONNX export run it unchanged:
+    h = Linear([x_lam; x0] flattened)
+    per block: h = h + W2 Dropout(Mish((1 + scale) * W1 Mish(LayerNorm(h)) + bias)),  (scale, bias) = FiLM(lam, c)
+    out = Linear(Mish(LayerNorm(h))) reshaped to (H, D)
+FiLM uses (1 + scale), not the U-Net's raw scale: a residual MLP should start as the identity on its
+features, not with every block's scale near 0.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tp_policy_node.models.embeddings import SinusoidalTimeEmbedding
+
+
+class FiLMResidualBlock(nn.Module):
+    """LayerNorm -> Linear -> FiLM -> Mish -> Dropout -> Linear, added to the input."""
+
+    def __init__(self, width: int, time_dim: int, obs_dim: int, dropout: float):
+        super().__init__()
+        self.norm = nn.LayerNorm(width)
+        self.fc1 = nn.Linear(width, width)
+        self.fc2 = nn.Linear(width, width)
+        self.dropout = nn.Dropout(dropout)
+        self.out_ch = width
+        self.film_time = nn.Linear(time_dim, 2 * width)
+        self.film_obs = nn.Linear(obs_dim, 2 * width, bias=False) if obs_dim > 0 else None
+
+    def forward(self, h: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        scale, bias = film[:, : self.out_ch], film[:, self.out_ch :]
+        out = self.fc1(F.mish(self.norm(h)))
+        out = self.dropout(F.mish((1 + scale) * out + bias))
+        return h + self.fc2(out)
+
+
+class FiLMMLP(nn.Module):
+    """b_theta(x, x0, lambda, c): (B, T, sample_dim) sample [+ (B, T, source_dim) source] -> (B, T, sample_dim)."""
+
+    def __init__(
+        self,
+        horizon: int,
+        sample_dim: int,
+        source_dim: int = 0,
+        obs_dim: int = 0,
+        width: int = 512,
+        blocks: int = 3,
+        time_embed_dim: int = 64,
+        time_scale: float = 1000.0,
+        dropout: float = 0.0,
+    ):
+        super().__init__()
+        if blocks < 1 or width < 1:
+            raise ValueError(f"film_mlp needs blocks >= 1 and width >= 1, got {blocks}, {width}")
+        self.horizon, self.sample_dim, self.source_dim, self.obs_dim = horizon, sample_dim, source_dim, obs_dim
+        self.time_encoder = nn.Sequential(
+            SinusoidalTimeEmbedding(time_embed_dim, time_scale),
+            nn.Linear(time_embed_dim, 4 * time_embed_dim),
+            nn.Mish(),
+            nn.Linear(4 * time_embed_dim, time_embed_dim),
+        )
+        self.inp = nn.Linear(horizon * (sample_dim + source_dim), width)
+        self.blocks = nn.ModuleList(FiLMResidualBlock(width, time_embed_dim, obs_dim, dropout) for _ in range(blocks))
+        self.out_norm = nn.LayerNorm(width)
+        self.out = nn.Linear(width, horizon * sample_dim)
+
+    # ------------------------------------------------------------------ FiLM terms (as ConditionalUnet1D)
+    def film_blocks(self) -> list[FiLMResidualBlock]:
+        return list(self.blocks)
+
+    def time_film(self, lam: torch.Tensor) -> list[torch.Tensor]:
+        t = F.mish(self.time_encoder(lam))
+        return [b.film_time(t) for b in self.blocks]
+
+    def obs_film(self, obs: torch.Tensor | None) -> list[torch.Tensor] | None:
+        if self.obs_dim == 0:
+            return None
+        if obs is None or obs.shape[-1] != self.obs_dim:
+            got = None if obs is None else tuple(obs.shape)
+            raise ValueError(f"film_mlp expects an observation vector of {self.obs_dim} features, got {got}")
+        c = F.mish(obs)
+        return [b.film_obs(c) for b in self.blocks]
+
+    @staticmethod
+    def combine_film(time_terms: list[torch.Tensor], obs_terms: list[torch.Tensor] | None) -> list[torch.Tensor]:
+        if obs_terms is None:
+            return time_terms
+        return [t + o for t, o in zip(time_terms, obs_terms)]
+
+    # ------------------------------------------------------------------ body
+    def forward_with_film(
+        self, sample: torch.Tensor, source: torch.Tensor | None, film: list[torch.Tensor]
+    ) -> torch.Tensor:
+        x = sample if source is None else torch.cat([sample, source], dim=-1)
+        if x.shape[1:] != (self.horizon, self.sample_dim + self.source_dim):
+            raise ValueError(
+                f"film_mlp expects ({self.horizon}, {self.sample_dim} + {self.source_dim}) inputs, got "
+                f"{tuple(x.shape[1:])}"
+            )
+        b = x.shape[0]
+        h = self.inp(x.reshape(b, -1))
+        for block, terms in zip(self.blocks, film):
+            h = block(h, terms.expand(b, -1))
+        return self.out(F.mish(self.out_norm(h))).reshape(b, self.horizon, self.sample_dim)
+
+    def forward(self, sample, lam, source=None, obs=None):
+        if lam.ndim == 0:
+            lam = lam.expand(sample.shape[0])
+        return self.forward_with_film(sample, source, self.combine_film(self.time_film(lam), self.obs_film(obs)))
