@@ -40,6 +40,7 @@ class TrainingConfig:
     batch_size: int = 64
     seed: int = 0
     time_limit_s: float | None = None  # per run: stop early with a checkpoint (the cosine schedule spans steps)
+    threads: int = 1  # torch threads (and cores of the job scheduler) per training run
     set: dict[str, Any] = field(default_factory=dict)  # train.py --set KEY=VALUE for every method
     # Per method: {temporal: {KEY: VALUE}}. TP trains with eps 0.1 here, not the library's 1.0: at this budget
     # it cuts the one-step-ahead error on held-out demos by 40 % (docs/results.md); the study's eps ablation says more.
@@ -54,6 +55,8 @@ class TrainingConfig:
             raise ConfigError("method_set", f"unknown methods {bad}")
         if self.steps < 1 or self.batch_size < 1:
             raise ConfigError("steps", "steps and batch_size must be >= 1")
+        if self.threads < 1:
+            raise ConfigError("threads", f"must be >= 1, got {self.threads}")
 
     def overrides(self, method: str) -> dict[str, Any]:
         return {**self.set, **self.method_set.get(method, {})}

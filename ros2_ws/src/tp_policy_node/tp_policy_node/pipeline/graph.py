@@ -167,6 +167,8 @@ class StageGraph:
                          cfg.time_limit_s, overrides)
         data = self.stages[dataset_stage].artifact
 
+        threads = min(cfg.threads, self.cores)
+
         def build(stage: Stage) -> Job:
             stamp = run_dir / "pipeline_fingerprint.txt"
             # Resume only a run of these very settings on this very dataset (not one being rebuilt now).
@@ -181,7 +183,7 @@ class StageGraph:
 
             argv = tool("train.py") + ["--data", str(data), "--out", str(run_dir), "--preset", cfg.preset,
                                        "--method", method, "--steps", str(cfg.steps), "--batch-size",
-                                       str(cfg.batch_size), "--seed", str(cfg.seed), "--threads", "1",
+                                       str(cfg.batch_size), "--seed", str(cfg.seed), "--threads", str(threads),
                                        "--no-progress"]
             if cfg.time_limit_s is not None:
                 argv += ["--time-limit-s", str(cfg.time_limit_s)]
@@ -191,7 +193,7 @@ class StageGraph:
                 argv.append("--resume")
                 self.echo(f"stage {name}: resuming the interrupted run from its newest checkpoint")
             return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage),
-                       prepare=prepare)
+                       prepare=prepare, cores=threads)
 
         return self._add(Stage(name, "train", fp, (dataset_stage,), run_dir, build,
                                params={"method": method, "overrides": overrides}))
