@@ -110,3 +110,21 @@ def test_scheduler_stops_at_a_failed_job_and_shows_its_log(tmp_path):
     with pytest.raises(PipelineError, match=r"job 'bad' failed with exit status 3(.|\n)*something broke"):
         run_jobs(jobs, slots=1, echo=lambda m: None)
     assert not ran.exists()
+
+
+def test_training_threads_set_the_training_jobs_threads_and_cores(tmp_path):
+    import dataclasses
+
+    from tp_policy_node.pipeline.config import quick_config
+    from tp_policy_node.pipeline.main_job import MainJob
+
+    cfg = quick_config()
+    cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, threads=2))
+    jobs = {j.name: j for j in MainJob(cfg, tmp_path / "out", echo=lambda _m: None).plan()}
+    train = [j for n, j in jobs.items() if n.startswith("train_")]
+    assert len(train) == len(cfg.training.methods)
+    for job in train:
+        assert job.cores == 2 and job.argv[job.argv.index("--threads") + 1] == "2"
+    assert all(j.cores == 1 for n, j in jobs.items() if n.startswith("eval_"))
+    with pytest.raises(ConfigError, match="threads"):
+        TrainingConfig(threads=0).validate()
