@@ -60,7 +60,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "gate, else onnx fp32)")
     p.add_argument("--videos", type=int, nargs="*", help="episode indices (0-based) to record as mp4 (needs --out)")
     p.add_argument("--config", help="EvalConfig YAML (flags override its values)")
-    p.add_argument("--spec", default="cell_sim", help="the simulated cell's spec (default cell_sim)")
+    p.add_argument("--spec", help="the simulated cell's spec (default: cell_sim, or the checkpoint's own spec when "
+                   "it reads the simulator's privileged scene state, e.g. cell_sim_privileged)")
     p.add_argument("--sim-config", help="SimCellConfig YAML (default: the built-in cell)")
     p.add_argument("--task", help=f"task of the ladder to evaluate on: {', '.join(TASKS)} (default: the sim "
                    f"config's, {DEFAULT_TASK} for the built-in cell); a checkpoint trained on another is refused")
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         config = build_config(args)
-        spec = load_cell_spec(args.spec)
+        spec = load_cell_spec(args.spec) if args.spec else None
         sim_config = with_task(load_sim_config(args.sim_config) if args.sim_config else SimCellConfig(), args.task)
         bridge_config = load_bridge_config(args.bridge_config)
     except ConfigError as exc:
@@ -114,7 +115,8 @@ def main(argv=None) -> int:
 
     try:
         if args.replay_demos:
-            report = replay_demos(args.replay_demos, config, spec, sim_config, bridge_config, out, progress)
+            report = replay_demos(args.replay_demos, config, spec or "cell_sim", sim_config, bridge_config, out,
+                                  progress)
         else:
             report = evaluate(args.ckpt, config, spec, sim_config, bridge_config, out, progress)
     except (CheckpointError, ReplayError, DatasetError) as exc:
@@ -130,6 +132,7 @@ def main(argv=None) -> int:
     lo, hi = s["success_ci95"]
     print(json.dumps({
         "checkpoint": report["checkpoint"]["path"], "method": report["checkpoint"]["method"], "task": report["task"],
+        "cell_spec": report["checkpoint"].get("cell_spec"), "observation": report["checkpoint"].get("observation"),
         "backend": report["checkpoint"].get("backend"), "nfe": report["nfe"],
         "sampler": report["sampler"], "episodes": s["episodes"], "success_rate": s["success_rate"],
         "success_ci95": [round(lo, 3), round(hi, 3)], "phase_reached_rate": s["phase_reached_rate"],

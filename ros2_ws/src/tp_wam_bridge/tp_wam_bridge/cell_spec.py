@@ -1,8 +1,10 @@
 """The cell spec: one YAML file naming topics, joints, rates, image sizes, the state layout and the windows.
 
 Recorder, converter, trainer, policy node and bridge all read it; datasets and checkpoints carry a copy.
-Two ship with the package: `cell_real.yaml` (the lab's WAM cell) and `cell_sim.yaml` (the simulated cell,
-same topics). Load with `load_cell_spec(path_or_name)`; every inconsistency is a `ConfigError` naming the key.
+Three ship with the package: `cell_real.yaml` (the lab's WAM cell), `cell_sim.yaml` (the simulated cell,
+same topics, plus the simulator's true scene state on its own topic) and `cell_sim_privileged.yaml` (the
+simulated cell observed through that *privileged* scene state instead of cameras, as Robomimic's low_dim
+datasets; no real cell has it). Load with `load_cell_spec(path_or_name)`; every inconsistency is a `ConfigError` naming the key.
 
 State vector s_t (Temporal Policy's state = action representation) is the concatenation of `state` fields in
 order; with the defaults that is follower joint positions (7) + applied hand command velocities (2) = 9.
@@ -23,7 +25,10 @@ from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dic
 # Where a state or low-dim conditioning field is read from.
 #   follower / leader / hand: a sensor_msgs/JointState stream (fields position, velocity, effort)
 #   hand_command_applied: tp_msgs/HandCommand as applied by the bridge (field velocity = [spread, grasp])
-Source = Literal["follower", "leader", "hand", "hand_command_applied"]
+#   scene: the simulated cell's true scene state (privileged: object poses no real cell measures), a
+#          sensor_msgs/JointState whose `position` holds the values of SCENE_STATE_NAMES
+Source = Literal["follower", "leader", "hand", "hand_command_applied", "scene"]
+JOINT_STATE_SOURCES = ("follower", "leader", "hand", "scene")
 # Columns of tp_msgs/HandCommand in the state vector [rad/s].
 HAND_COMMAND_COLUMNS = ("bhand_spread_vel", "bhand_grasp_vel")
 
@@ -189,6 +194,8 @@ class CellSpec:
     resample: ResampleSpec = field(default_factory=ResampleSpec)
     topics: TopicsSpec = field(default_factory=TopicsSpec)
     description: str = ""
+    # The simulator's true scene state (privileged: only a simulated cell's spec has it; names: sim.scene_state)
+    scene: JointGroupSpec | None = None
 
     # ----------------------------------------------------------------- derived layout
     def camera(self, name: str) -> CameraSpec:
@@ -196,6 +203,18 @@ class CellSpec:
             if cam.name == name:
                 return cam
         raise KeyError(f"cell spec {self.name!r} has no camera {name!r} (cameras: {[c.name for c in self.cameras]})")
+
+    @property
+    def privileged(self) -> bool:
+        """True when the policy reads the simulator's true scene state (an observation no real cell has)."""
+        return any(f.source == "scene" for f in tuple(self.state) + tuple(self.conditioning.low_dim))
+
+    @property
+    def observation_kind(self) -> str:
+        """What the policy observes, for reports: 'cameras', 'privileged (state only)', 'privileged + cameras'."""
+        if not self.privileged:
+            return "cameras" if self.conditioning.cameras else "proprioception only"
+        return "privileged + cameras" if self.conditioning.cameras else "privileged (state only)"
 
     @property
     def policy_period_s(self) -> float:
@@ -216,6 +235,11 @@ class CellSpec:
             return self.hand.state.joints
         if source == "hand_command_applied":
             return HAND_COMMAND_COLUMNS
+        if source == "scene":
+            if self.scene is None:
+                raise KeyError(f"cell spec {self.name!r} has no `scene` stream (the simulator's privileged scene "
+                               "state; only a simulated cell's spec has one)")
+            return self.scene.joints
         raise KeyError(source)
 
     def field_columns(self, spec: FieldSpec) -> tuple[str, ...]:
@@ -254,6 +278,10 @@ class CellSpec:
         _check_unique(keys, "state[].key / conditioning.low_dim[].key")
         for group, fields in (("state", self.state), ("conditioning.low_dim", self.conditioning.low_dim)):
             for i, f in enumerate(fields):
+                if f.source == "scene" and self.scene is None:
+                    raise ConfigError(f"{group}[{i}].source",
+                                      "source 'scene' (the simulator's privileged scene state) needs a `scene` "
+                                      "stream in the spec (scene: {topic, joints, rate_hz}); the real cell has none")
                 available = self.source_joints(f.source)
                 if f.source == "hand_command_applied" and f.field != "velocity":
                     raise ConfigError(f"{group}[{i}].field", "hand_command_applied only has field 'velocity'")
@@ -305,6 +333,8 @@ class CellSpec:
         low_b = [(f.key, other.field_columns(f)) for f in other.conditioning.low_dim]
         if low_a != low_b:
             problems.append(f"low-dim conditioning {low_a} != {low_b}")
+        if self.privileged != other.privileged:
+            problems.append(f"observation kind {self.observation_kind!r} != {other.observation_kind!r}")
         if self.policy_rate_hz != other.policy_rate_hz:
             problems.append(f"policy rate {self.policy_rate_hz} Hz != {other.policy_rate_hz} Hz")
         wa, wb = self.windows, other.windows
@@ -327,18 +357,18 @@ def _check_unique(values, key: str) -> None:
         seen.add(v)
 
 
-BUILTIN_SPECS = ("cell_sim", "cell_real")
+BUILTIN_SPECS = ("cell_sim", "cell_real", "cell_sim_privileged")
 
 
 def builtin_spec_path(name: str) -> Path:
-    """Path of a spec shipped with the package ('cell_sim' or 'cell_real')."""
+    """Path of a spec shipped with the package ('cell_sim', 'cell_real' or 'cell_sim_privileged')."""
     if name not in BUILTIN_SPECS:
         raise ConfigError("", f"unknown built-in cell spec {name!r} (built-in: {', '.join(BUILTIN_SPECS)})")
     return Path(str(resources.files("tp_wam_bridge") / "specs" / f"{name}.yaml"))
 
 
 def load_cell_spec(path_or_name: str | Path = "cell_sim") -> CellSpec:
-    """Load a cell spec from a YAML file, or a built-in one by name ('cell_sim', 'cell_real')."""
+    """Load a cell spec from a YAML file, or a built-in one by name (BUILTIN_SPECS)."""
     text = str(path_or_name)
     path = builtin_spec_path(text) if text in BUILTIN_SPECS else Path(text)
     if not path.exists() and not path.suffix and len(path.parts) == 1:

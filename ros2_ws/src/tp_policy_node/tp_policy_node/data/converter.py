@@ -47,7 +47,7 @@ from tp_policy_node.data.bag_reader import BagError, BagSource, header_stamp_s
 from tp_policy_node.data.dataset_file import DatasetWriter
 from tp_policy_node.data.episodes import EpisodeAssembler, EpisodeRule
 from tp_policy_node.data.joint_state_batch import JointStateBatchDecoder
-from tp_policy_node.data.resampler import NotReady, Rejected, Resampler
+from tp_policy_node.data.resampler import JOINT_SOURCES, NotReady, Rejected, Resampler
 from tp_policy_node.data.task import bag_task, common_task
 from tp_wam_bridge.cell_spec import CellSpec
 from tp_wam_bridge.config_io import atomic_write_text, to_dict
@@ -163,7 +163,7 @@ class _BagConverter:
                 raise self.fail(f"{name}: no messages on the topic{hint}", topic)
             tol = exp.gap_tolerance_s
             self.stats[topic] = TopicStats(topic, have, tol)
-            if name in ("follower", "leader", "hand"):
+            if name in JOINT_SOURCES:
                 self.decoders[topic] = JointStateBatchDecoder(self.spec.source_joints(name), self.store)
                 self.handlers[topic] = self._joint_handler(name, topic)
             elif name == "hand_command_applied":

@@ -42,7 +42,7 @@ from tp_policy_node.data.observation import Observation
 from tp_wam_bridge.cell_spec import CameraSpec, CellSpec
 from tp_wam_bridge.msgs.convert import HandCommandData, JointSample
 
-JOINT_SOURCES = ("follower", "leader", "hand")
+JOINT_SOURCES = ("follower", "leader", "hand", "scene")  # "scene": the sim's privileged true scene state
 HAND_COMMAND = "hand_command_applied"
 _FIELDS = ("position", "velocity", "effort")
 # A tick within this fraction of a period of a time counts as that time's tick (float stamps at epoch).
@@ -88,7 +88,7 @@ class NotReady:
     """A tick whose row cannot be built: which input, why, and how old that input's newest data is."""
 
     stamp_s: float
-    input: str  # 'follower', 'leader', 'hand', 'hand_command_applied' or 'camera <name>'
+    input: str  # 'follower', 'leader', 'hand', 'scene', 'hand_command_applied' or 'camera <name>'
     topic: str
     reason: str
     age_s: float | None = None  # tick time minus the newest usable sample's stamp; None if there is none
@@ -365,8 +365,9 @@ class Resampler:
                 ordered = [x for x in _FIELDS if x in fields]
                 self._source_fields[src] = ordered
                 columns = n * len(ordered)
-                if src == "hand":
-                    topic = self.spec.hand.state.topic
+                if src in ("hand", "scene"):
+                    # 25-50 Hz streams: the newest sample at or before the tick, as the hand's.
+                    topic = self.spec.hand.state.topic if src == "hand" else self.spec.scene.topic
                     inp = _SeriesInput(src, topic, columns, "asof", o.max_hand_staleness_s, False)
                 else:
                     topic = getattr(self.spec, src).topic
@@ -423,7 +424,7 @@ class Resampler:
     def push_joint_state(
         self, source: str, sample: JointSample, receive_time_s: float | None = None
     ) -> Rejected | None:
-        """Buffer one JointState of `source` ('follower', 'leader', 'hand'), reduced to the spec's joints in order
+        """Buffer one JointState of `source` ('follower', 'leader', 'hand', 'scene'), reduced to the spec's joints in order
         (`tp_wam_bridge.msgs.convert.joint_state_to_arrays(msg, spec.source_joints(source))`)."""
         if source not in JOINT_SOURCES:
             raise ValueError(f"unknown joint-state source {source!r} (one of {JOINT_SOURCES})")

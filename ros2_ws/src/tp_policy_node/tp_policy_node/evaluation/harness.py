@@ -1,7 +1,7 @@
 """The policy side of a closed-loop episode: the cell's streams -> the policy node's tick -> chunks to the bridge.
 
 `PolicyHarness` is a lockstep `RunObserver`. It sees exactly what the policy node subscribes to on the cell,
-at the streams' own rates, and feeds it through the node's own input routing (`PolicyInputs`, the live
+at the streams' own rates (the privileged scene state too, for a spec that reads it), and feeds it through the node's own input routing (`PolicyInputs`, the live
 `Resampler` in push mode): JointState and HandCommand messages built with the message factory (stamps in
 integer nanoseconds, as on the wire), camera frames with their capture stamps. A frame is rendered only when a
 tick uses it (the resampler takes a callable and calls it on first use), which is invisible to the policy:
@@ -33,6 +33,7 @@ from tp_wam_bridge.cell_io import CellState, HandState
 from tp_wam_bridge.msgs import convert as cv
 from tp_wam_bridge.sim.lockstep import LockstepRunner, RunObserver
 from tp_wam_bridge.sim.render import RenderSnapshot
+from tp_wam_bridge.sim.scene_state import SceneState
 
 
 @dataclass
@@ -150,6 +151,13 @@ class PolicyHarness(RunObserver):
         if "hand" in self._needs:
             msg = self._joint_msg(self.spec.hand.state.joints, hand.stamp_s, hand.q_rad, hand.dq_rad_s, None)
             self._refused(self.inputs.on_joint_state("hand", msg))
+
+    def on_scene_state(self, scene: SceneState) -> None:
+        """The simulator's true scene state, as the sim cell publishes it on the spec's scene topic (privileged
+        specs only read it)."""
+        if "scene" in self._needs:
+            msg = self._joint_msg(scene.names, scene.stamp_s, scene.values, None, None)
+            self._refused(self.inputs.on_joint_state("scene", msg))
 
     def on_hand_command_applied(self, command: cv.HandCommandData) -> None:
         if "hand_command_applied" in self._needs:

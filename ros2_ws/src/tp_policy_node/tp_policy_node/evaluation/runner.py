@@ -153,6 +153,17 @@ def summarize(results: list[EpisodeResult], phases: tuple[str, ...] = PHASES) ->
     }
 
 
+def checkpoint_sim_spec(meta: dict) -> CellSpec | str:
+    """The spec to evaluate a checkpoint on when none is given: its own when it reads the simulator's privileged
+    scene state (no other cell can serve it, e.g. cell_sim_privileged), else the simulated cell's (cell_sim)."""
+    data = meta.get("cell_spec")
+    if data:
+        own = CellSpec.from_dict(data, source="policy.json:cell_spec")
+        if own.privileged:
+            return own
+    return "cell_sim"
+
+
 def resolve_cell(spec: CellSpec | str, sim_config: SimCellConfig | None,
                  bridge_config: BridgeConfig | None) -> tuple[CellSpec, SimCellConfig, BridgeConfig]:
     """The cell spec, simulated cell and bridge configuration an evaluation runs with (None: the defaults)."""
@@ -184,7 +195,7 @@ def episodes_report(checkpoint: dict, config: EvalConfig, sim_config: SimCellCon
 def evaluate(
     ckpt,
     config: EvalConfig,
-    spec: CellSpec | str = "cell_sim",
+    spec: CellSpec | str | None = None,
     sim_config: SimCellConfig | None = None,
     bridge_config: BridgeConfig | None = None,
     out_dir: str | os.PathLike | None = None,
@@ -193,11 +204,13 @@ def evaluate(
 ) -> dict:
     """Evaluate a checkpoint closed-loop; returns the JSON-able report (also written to out_dir/eval.json).
 
+    spec None: cell_sim, or the checkpoint's own spec when it is privileged (`checkpoint_sim_spec`).
     Raises CheckpointError for a checkpoint that does not fit the cell and HeldOutError for seeds it saw.
     """
-    spec, sim_config, bridge_config = resolve_cell(spec, sim_config, bridge_config)
     # The task from policy.json alone, so a checkpoint of another task is refused before any (int8) export is built.
     meta = policy.meta if policy is not None else read_policy_meta(resolve_checkpoint_dir(ckpt))
+    spec, sim_config, bridge_config = resolve_cell(spec if spec is not None else checkpoint_sim_spec(meta),
+                                                   sim_config, bridge_config)
     trained_task = checkpoint_task(meta)
     try:
         task_notes = check_task(trained_task, sim_config.task, f"checkpoint {ckpt}")
@@ -222,6 +235,8 @@ def evaluate(
         "backend": policy.backend,
         "backend_reason": policy.backend_reason,
         "task": trained_task,
+        "cell_spec": spec.name,
+        "observation": spec.observation_kind,  # 'privileged (state only)' for the simulator's true scene state
     }
     report = episodes_report(
         checkpoint, config, sim_config, bridge_config,

@@ -154,9 +154,10 @@ class Policy:
             else:
                 problems = spec.mismatch(expected_spec)
             if problems:
+                trained = f" (trained on cell spec {spec.name!r}, {spec.observation_kind})" if spec is not None else ""
                 raise CheckpointError(
-                    f"{path}: checkpoint does not match cell spec {expected_spec.name!r} "
-                    "(checkpoint != expected): " + "; ".join(problems)
+                    f"{path}: checkpoint{trained} does not match cell spec {expected_spec.name!r} "
+                    f"({expected_spec.observation_kind}) (checkpoint != expected): " + "; ".join(problems)
                 )
         if expected_layout is not None:
             problems = layout.mismatch(expected_layout)

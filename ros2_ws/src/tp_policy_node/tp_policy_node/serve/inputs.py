@@ -11,7 +11,7 @@ import threading
 from collections import Counter
 from typing import Any
 
-from tp_policy_node.data.resampler import Rejected, Resampler
+from tp_policy_node.data.resampler import JOINT_SOURCES, Rejected, Resampler
 from tp_wam_bridge.msgs.convert import (
     MessageError,
     compressed_to_rgb,
@@ -35,7 +35,8 @@ class PolicyInputs:
         self.lock = lock or threading.Lock()
         self.received: Counter[str] = Counter()
         self.refused: Counter[str] = Counter()
-        self._joint_names = {s: self.spec.source_joints(s) for s in ("follower", "leader", "hand")}
+        self._joint_names = {s: self.spec.source_joints(s) for s in JOINT_SOURCES
+                             if s != "scene" or self.spec.scene is not None}
 
     def _result(self, name: str, rejected: Rejected | None) -> str | None:
         self.received[name] += 1
@@ -98,7 +99,7 @@ def input_routes(topics: dict[str, str]) -> dict[str, tuple[str, str]]:
     routes = {}
     for key, topic in topics.items():
         name = key.removeprefix("topics.")
-        if name in ("follower", "leader", "hand"):
+        if name in JOINT_SOURCES:
             routes[topic] = ("joint", name)
         elif name == "hand_command_applied":
             routes[topic] = ("applied", "")

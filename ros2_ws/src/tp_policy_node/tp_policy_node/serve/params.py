@@ -98,19 +98,21 @@ def noise_scale_for(params: PolicyNodeParams, default_sampler: str) -> float | N
 def topic_defaults(spec: CellSpec, sources: tuple[str, ...] | None = None) -> dict[str, str]:
     """{'topics.<input>': topic} for every input the checkpoint's spec reads, and the chunk output.
 
-    Inputs: 'follower', 'leader', 'hand', 'hand_command_applied' (the ones the state or the conditioning
-    read) and 'camera.<name>' for each policy camera. `sources` restricts the joint inputs (the resampler's
+    Inputs: 'follower', 'leader', 'hand', 'hand_command_applied', 'scene' (the simulator's privileged scene
+    state) (the ones the state or the conditioning read) and 'camera.<name>' for each policy camera. `sources` restricts the joint inputs (the resampler's
     own list, when given).
     """
     used = {f.source for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
     if sources is not None:
         used &= set(sources)
     topics = {}
-    for source in ("follower", "leader", "hand", "hand_command_applied"):
+    for source in ("follower", "leader", "hand", "hand_command_applied", "scene"):
         if source not in used:
             continue
         if source == "hand":
             topics["topics.hand"] = spec.hand.state.topic
+        elif source == "scene":
+            topics["topics.scene"] = spec.scene.topic
         elif source == "hand_command_applied":
             topics["topics.hand_command_applied"] = spec.hand.applied_topic
         else:

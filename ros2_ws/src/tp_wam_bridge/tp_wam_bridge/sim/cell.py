@@ -8,6 +8,7 @@ deterministic from the seed given to the constructor or to `reset`.
     state = cell.state()
     cell.step(command, leader_external_tau_nm=push)
     rgb = cell.render("front")          # uint8 (H, W, 3) at the spec's native camera size
+    cell.scene_state()                  # the true scene values of the spec's `scene.joints` (privileged)
     cell.task_status().success
 """
 
@@ -25,6 +26,7 @@ from tp_wam_bridge.sim.config import ArmSimConfig, SimCellConfig
 from tp_wam_bridge.sim.hand import SimHand
 from tp_wam_bridge.sim.render import CellRenderer, RenderSnapshot
 from tp_wam_bridge.sim.scene import TaskScene, TaskStatus
+from tp_wam_bridge.sim.scene_state import SCENE_STATE_NAMES, SceneState, scene_columns, scene_state
 
 
 def build_models(config: SimCellConfig, spec: CellSpec) -> tuple[ArmModel, ArmModel]:
@@ -44,6 +46,11 @@ class SimCell:
         if len(spec.hand.state.joints) != SimHand.N_JOINTS:
             raise ConfigError("hand.state.joints", f"the simulated BarrettHand has {SimHand.N_JOINTS} joints "
                               f"(spread, f1, f2, f3), the cell spec names {len(spec.hand.state.joints)}")
+        self.scene_names = spec.scene.joints if spec.scene is not None else SCENE_STATE_NAMES
+        try:
+            self._scene_columns = scene_columns(self.scene_names)
+        except ValueError as exc:
+            raise ConfigError("scene.joints", str(exc)) from None
         self.follower_model, self.leader_model = build_models(config, spec)
         d = config.dynamics
         self.follower = self._arm(self.follower_model, d.follower)
@@ -114,6 +121,10 @@ class SimCell:
         self.scene.update(self.t_s, pos, rot, self.hand)
 
     # -------------------------------------------------------------------- outputs
+    def scene_state(self) -> SceneState:
+        """The true scene now (privileged: what only the simulator knows), the spec's `scene.joints` in order."""
+        return SceneState(self.t_s, self.scene_names, scene_state(self.scene)[self._scene_columns])
+
     def applied_hand_command(self) -> HandCommandData:
         return self.hand.command
 

@@ -3,7 +3,8 @@
 One `LockstepRunner.run()` is an episode in simulated time, as fast as the CPU allows and deterministic.
 Per 2 ms cycle, in this order:
 1. the cell's state is measured; observers get the joint states (500 Hz), and at their spec rates the hand
-   state and camera images (rendered only when a frame is due);
+   state, the true scene state (when the spec has a `scene` stream) and camera images (rendered only when a
+   frame is due);
 2. due one-shot events (`schedule`) and periodic callbacks (`add_periodic`) run; a policy harness uses them
    to take an observation at the policy rate and deliver the chunk to the controller after a simulated
    inference latency (`runner.schedule(t + latency, lambda: controller.on_chunk(chunk))`);
@@ -31,6 +32,7 @@ from tp_wam_bridge.sim.arm import SimFault
 from tp_wam_bridge.sim.cell import SimCell
 from tp_wam_bridge.sim.render import RenderSnapshot
 from tp_wam_bridge.sim.scene import TaskStatus
+from tp_wam_bridge.sim.scene_state import SceneState
 
 
 class RunObserver:
@@ -44,6 +46,9 @@ class RunObserver:
 
     def on_hand_command_applied(self, command: HandCommandData) -> None:
         """The hand command the controller applied, at the spec's applied rate (stamp = now)."""
+
+    def on_scene_state(self, scene: SceneState) -> None:
+        """The true scene state (privileged), at the spec's scene rate (only when the spec has `scene`)."""
 
     def on_image(self, camera: str, t_s: float, rgb: np.ndarray) -> None:
         """A camera frame (uint8 RGB at native size), at the camera's fps (only with render_images)."""
@@ -110,6 +115,7 @@ class LockstepRunner:
         self._hand_rate = _Rate(spec.hand.state.rate_hz, t0)
         self._applied_rate = _Rate(spec.hand.applied_rate_hz, t0)
         self._arb_rate = _Rate(self.config.arbitration_rate_hz, t0)
+        self._scene_rate = _Rate(spec.scene.rate_hz, t0) if spec.scene is not None else None
         self._camera_rates = {c.name: _Rate(c.fps, t0) for c in spec.cameras}
         self._periodic: list[tuple[_Rate, Callable]] = []
         self._events: list[tuple[float, int, Callable]] = []
@@ -117,6 +123,8 @@ class LockstepRunner:
         self.latest_images: dict[str, tuple[float, np.ndarray]] = {}
         self.counts: dict[str, int] = {"joint_states": 0, "hand_state": 0, "hand_applied": 0, "arbitration": 0,
                                        **{f"image:{c.name}": 0 for c in spec.cameras}}
+        if spec.scene is not None:
+            self.counts["scene_state"] = 0
         self.state: CellState | None = None
         self._last_arb_key = None
         self._pending_hand: HandCommandData | None = None
@@ -182,6 +190,11 @@ class LockstepRunner:
             self.counts["hand_state"] += 1
             for obs in self.observers:
                 obs.on_hand_state(state.hand)
+        if self._scene_rate is not None and self._scene_rate.due(t):
+            self.counts["scene_state"] += 1
+            scene = cell.scene_state()
+            for obs in self.observers:
+                obs.on_scene_state(scene)
         self._cameras(t)
         while self._events and self._events[0][0] <= t + 1e-9:
             _, _, callback = self._events.pop(0)

@@ -12,6 +12,10 @@ on the same machine with zero latency). Topics, message types and QoS follow the
 | cameras[].topic                | sensor_msgs/Image or           | sensor_data     | camera fps      |
 |                                | sensor_msgs/CompressedImage    |                 |                 |
 | topics.arbitration             | tp_msgs/ArbitrationState       | transient_local | 10 Hz + changes |
+| scene.topic (if the spec has)  | sensor_msgs/JointState         | default         | scene rate      |
+
+The scene stream is the simulator's true scene state (sim.scene_state, privileged: no real cell has it);
+`position` holds the values of the spec's `scene.joints`.
 
 JointState effort carries the applied motor torque of each arm.
 """
@@ -30,6 +34,7 @@ from tp_wam_bridge.msgs.bags import BagWriter
 from tp_wam_bridge.sim.config import SimCellConfig
 from tp_wam_bridge.sim.lockstep import RunObserver
 from tp_wam_bridge.sim.render import CellRenderer, RenderSnapshot
+from tp_wam_bridge.sim.scene_state import SceneState
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 
@@ -48,6 +53,8 @@ def demo_topics(spec: CellSpec) -> dict[str, tuple[str, str]]:
         spec.hand.applied_topic: ("tp_msgs/msg/HandCommand", "default"),
         spec.topics.arbitration: ("tp_msgs/msg/ArbitrationState", "transient_local"),
     }
+    if spec.scene is not None:
+        topics[spec.scene.topic] = (JOINT_STATE, "default")
     for cam in spec.cameras:
         kind = "sensor_msgs/msg/Image" if cam.transport == "raw" else "sensor_msgs/msg/CompressedImage"
         topics[cam.topic] = (kind, "sensor_data")
@@ -81,6 +88,11 @@ class RecordSink:
         t_ns = self._ns(t_s)
         msg = cv.arrays_to_joint_state(self.factory, t_s, self.spec.hand.state.joints, q, dq, stamp_ns=t_ns)
         self.bag.write(self.spec.hand.state.topic, t_ns, msg)
+
+    def scene_state(self, t_s: float, values: np.ndarray) -> None:
+        t_ns = self._ns(t_s)
+        msg = cv.arrays_to_joint_state(self.factory, t_s, self.spec.scene.joints, values, stamp_ns=t_ns)
+        self.bag.write(self.spec.scene.topic, t_ns, msg)
 
     def hand_applied(self, command: cv.HandCommandData) -> None:
         t_ns = self._ns(command.stamp_s)
@@ -118,6 +130,9 @@ class BagRecorder(RunObserver):
 
     def on_hand_state(self, hand: HandState) -> None:
         self.sink.hand_state(hand.stamp_s, hand.q_rad, hand.dq_rad_s)
+
+    def on_scene_state(self, scene: SceneState) -> None:
+        self.sink.scene_state(scene.stamp_s, scene.values)
 
     def on_hand_command_applied(self, command: cv.HandCommandData) -> None:
         self.sink.hand_applied(command)
@@ -172,6 +187,9 @@ class PipelinedBagRecorder(RunObserver):
     def on_hand_state(self, hand: HandState) -> None:
         self._push(("hand", hand.stamp_s, hand.q_rad, hand.dq_rad_s))
 
+    def on_scene_state(self, scene: SceneState) -> None:
+        self._push(("scene", scene.stamp_s, scene.values))
+
     def on_hand_command_applied(self, command: cv.HandCommandData) -> None:
         self._push(("applied", command))
 
@@ -217,6 +235,7 @@ def _recorder_main(conn, bag_path: str, spec: CellSpec, sim_config: SimCellConfi
         handlers = {
             "joints": sink.joint_states,
             "hand": sink.hand_state,
+            "scene": sink.scene_state,
             "applied": sink.hand_applied,
             "frame": sink.frame,
             "arb": sink.arbitration,

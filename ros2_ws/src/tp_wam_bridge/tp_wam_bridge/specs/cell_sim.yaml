@@ -23,6 +23,15 @@ hand:
   applied_rate_hz: 50.0
   max_velocity_rad_s: 2.0
 
+# The simulator's true scene state (privileged: no real cell measures it; tp_wam_bridge.sim.scene_state).
+# Recorded in every simulated demo bag; this spec's policy does not read it (cell_sim_privileged does).
+# One list for every task: values a task does not have (coaster outside place, tree outside hang) are 0.
+scene:
+  topic: /sim/scene_state
+  joints: [mug_x, mug_y, mug_z, mug_handle_x, mug_handle_y, mug_handle_z, mug_up_x, mug_up_y, mug_up_z,
+           coaster_x, coaster_y, peg_x, peg_y, peg_z, peg_dir_x, peg_dir_y]
+  rate_hz: 50.0
+
 cameras:
   - name: front
     topic: /cameras/front/image_raw
