@@ -220,6 +220,10 @@ def expected_topics(spec: CellSpec, hand_command_from: str = "applied") -> dict[
                                          r.max_hand_staleness_s, "hand_command_applied" in sources and not derive,
                                          "hand_command_applied")
     out[h.command_topic] = ExpectedTopic(h.command_topic, (HAND_COMMAND,), None, None, False, "hand_command")
+    if spec.scene is not None:  # the simulator's privileged true scene state (simulated bags only)
+        s = spec.scene
+        out[s.topic] = ExpectedTopic(s.topic, (JOINT_STATE,), s.rate_hz, r.max_hand_staleness_s, "scene" in sources,
+                                     "scene", s.joints)
     used = set(spec.conditioning.cameras)
     for cam in spec.cameras:
         kind = COMPRESSED if cam.transport == "compressed" else IMAGE
@@ -249,6 +253,9 @@ def missing_topic_hint(spec: CellSpec, topic: str, present) -> str:
         if cam.transport == "compressed" and topic.removesuffix("/compressed") in present:
             return (f"; the bag has {topic.removesuffix('/compressed')}: set `transport: raw` and `topic: "
                     f"{topic.removesuffix('/compressed')}` for camera {cam.name!r} in the cell spec")
+    if spec.scene is not None and topic == spec.scene.topic:
+        return ("; the scene state is the simulator's privileged ground truth: only bags written by the simulated "
+                "cell (tools/sim_demos.py) have it; a real recording converts with a spec without it (cell_real)")
     if topic == spec.hand.applied_topic and spec.hand.state.topic in present:
         return ("; to derive the applied hand command from the hand's joint states instead, convert with "
                 "--hand-command-from hand_joint_states (ConverterConfig.hand_command_from)")
