@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from tp_policy_node.evaluation.config import EvalConfig
+from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.control.config import ExecutorConfig
 from tp_wam_bridge.sim.config import SimCellConfig
@@ -103,6 +104,8 @@ def _default_runs() -> tuple[EvalRun, ...]:
 @dataclass(frozen=True)
 class MainJobConfig:
     name: str = "full"
+    # The cell spec of demos, dataset, training and evaluation: `cell_sim` (cameras, what the real cell has) or
+    # `cell_sim_privileged` (the simulator's true scene state, no cameras; every report says "privileged").
     spec: str = "cell_sim"
     # The simulated cell of the demos and of every evaluation (scene region, dynamics, cameras); a YAML names
     # only what differs, e.g. `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
@@ -125,6 +128,7 @@ class MainJobConfig:
     def validate(self) -> None:
         if self.cores < 1:
             raise ConfigError("cores", f"must be >= 1, got {self.cores}")
+        load_cell_spec(self.spec)  # a ConfigError naming the unknown spec or its bad key, before any stage runs
         if self.replay_episodes < 0:
             raise ConfigError("replay_episodes", f"must be >= 0, got {self.replay_episodes}")
         missing = sorted({r.method for r in self.runs} - set(self.training.methods))

@@ -18,7 +18,8 @@ from pathlib import Path
 
 from tp_policy_node.evaluation.machine import machine_info
 from tp_policy_node.pipeline.config import METHOD_LABELS
-from tp_wam_bridge.config_io import atomic_write_text
+from tp_wam_bridge.cell_spec import load_cell_spec
+from tp_wam_bridge.config_io import ConfigError, atomic_write_text
 from tp_wam_bridge.sim.scene import PHASES
 
 
@@ -193,6 +194,24 @@ def _stage_rows(job) -> list[tuple[str, float, float]]:
     return out
 
 
+def observation_kind(spec_name: str) -> str:
+    """'cameras', 'privileged (state only)', ... of a spec (its name or YAML path); '?' if it cannot be read."""
+    try:
+        return load_cell_spec(spec_name).observation_kind
+    except (ConfigError, OSError):
+        return "?"
+
+
+def observation_note(spec_name: str) -> str:
+    """What the policies observe, said in every report: privileged observations are named as such."""
+    kind = observation_kind(spec_name)
+    note = f"`{kind}` (cell spec `{spec_name}`)"
+    if kind.startswith("privileged"):
+        note += (": the policy reads the simulator's true scene state (mug pose, coaster, peg), which no real cell "
+                 "measures; a cameras-only policy is what the real cell can run")
+    return note
+
+
 def write_report(job, command: str | None = None) -> Path:
     """Write <out>/report/report.md and its plots; returns the report's path."""
     cfg = job.config
@@ -206,6 +225,7 @@ def write_report(job, command: str | None = None) -> Path:
     command = command or " ".join(shlex.quote(a) for a in [Path(sys.argv[0]).name, *sys.argv[1:]])
     lines: list[str] = []
     add = lines.append
+    observation = observation_note(cfg.spec)
 
     add(f"# Main job report: `{cfg.name}`")
     add("")
@@ -223,6 +243,7 @@ def write_report(job, command: str | None = None) -> Path:
         add(f"**{METHOD_LABELS[head['method']]} at {head['nfe']} NFE: {head['successes']}/{head['episodes']} "
             f"held-out episodes succeeded ({_pct(head['success_rate'])}, 95% interval {_pct(lo)}-{_pct(hi)}); "
             f"target >= {_pct(cfg.target_success)}: {'met' if ok else 'NOT met'}.**")
+        add(f"Observation: {observation}.")
         if cfg.name == "quick":
             add("")
             add("This is the `--quick` variant (a few demos, a few training steps): it checks that the pipeline "
@@ -234,12 +255,13 @@ def write_report(job, command: str | None = None) -> Path:
     add("")
     skipped = demos.get("skipped", [])
     add(f"- **Task**: `{cfg.sim.task}` on the simulated cell (lift < place < hang; `--task`).")
+    add(f"- **Observation**: {observation}.")
     add(f"- **Demos**: {demos.get('written', '?')} scripted-teleoperator demos, style `{cfg.demos.style}`, scene "
         f"seeds {demos.get('first_seed', cfg.demos.seed)}.. ({len(skipped)} unsuccessful attempts skipped), "
         f"{_fmt(demos.get('sim_s'), 0)} s simulated; ROS 2 bags (MCAP) in `demos/`.")
     totals = conv.get("totals", {})
     add(f"- **Dataset**: `data/demos.hdf5`, {totals.get('demos', '?')} demos, {totals.get('ticks', '?')} ticks on "
-        f"the {cfg.spec} spec's policy grid (tools/convert_bags.py).")
+        f"the {cfg.spec} spec's policy grid ({observation_kind(cfg.spec)}; tools/convert_bags.py).")
     t = cfg.training
     for m in t.methods:
         meta = _latest_meta(job.train_dir(m))
@@ -268,6 +290,8 @@ def write_report(job, command: str | None = None) -> Path:
 
     # ------------------------------------------------------------------ success
     add("## Success")
+    add("")
+    add(f"Every row: task `{cfg.sim.task}`, observation {observation}.")
     add("")
     # The phases of the task the evaluations ran (eval.json `phases`; reports from before the ladder: hang's).
     phases = list((rows[0]["eval"].get("phases") if rows else None) or PHASES)[1:]
