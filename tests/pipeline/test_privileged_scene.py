@@ -131,7 +131,7 @@ def test_live_privileged_observation_equals_the_converters(priv_dataset, place_d
     ticks = list(enumerate(demo.timestamps_s.tolist()))
     compared = 0
     with Reader(place_demo[1]) as reader:
-        for conn, t_ns, raw in reader.messages():
+        for conn, _, raw in reader.messages():
             if conn.topic not in routes:
                 continue
             assert inputs.on_message(conn.topic, typestore.deserialize_cdr(raw, conn.msgtype), routes=routes) is None

@@ -4,7 +4,8 @@ Recorder, converter, trainer, policy node and bridge all read it; datasets and c
 Three ship with the package: `cell_real.yaml` (the lab's WAM cell), `cell_sim.yaml` (the simulated cell,
 same topics, plus the simulator's true scene state on its own topic) and `cell_sim_privileged.yaml` (the
 simulated cell observed through that *privileged* scene state instead of cameras, as Robomimic's low_dim
-datasets; no real cell has it). Load with `load_cell_spec(path_or_name)`; every inconsistency is a `ConfigError` naming the key.
+datasets; no real cell has it). Load with `load_cell_spec(path_or_name)`; every inconsistency is a
+`ConfigError` naming the key.
 
 State vector s_t (Temporal Policy's state = action representation) is the concatenation of `state` fields in
 order; with the defaults that is follower joint positions (7) + applied hand command velocities (2) = 9.

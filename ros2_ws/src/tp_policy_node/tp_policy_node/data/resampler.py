@@ -424,8 +424,8 @@ class Resampler:
     def push_joint_state(
         self, source: str, sample: JointSample, receive_time_s: float | None = None
     ) -> Rejected | None:
-        """Buffer one JointState of `source` ('follower', 'leader', 'hand', 'scene'), reduced to the spec's joints in order
-        (`tp_wam_bridge.msgs.convert.joint_state_to_arrays(msg, spec.source_joints(source))`)."""
+        """Buffer one JointState of `source` ('follower', 'leader', 'hand', 'scene'), reduced to the spec's joints
+        in order (`tp_wam_bridge.msgs.convert.joint_state_to_arrays(msg, spec.source_joints(source))`)."""
         if source not in JOINT_SOURCES:
             raise ValueError(f"unknown joint-state source {source!r} (one of {JOINT_SOURCES})")
         if source not in self._inputs:

@@ -1,10 +1,11 @@
 """The policy side of a closed-loop episode: the cell's streams -> the policy node's tick -> chunks to the bridge.
 
 `PolicyHarness` is a lockstep `RunObserver`. It sees exactly what the policy node subscribes to on the cell,
-at the streams' own rates (the privileged scene state too, for a spec that reads it), and feeds it through the node's own input routing (`PolicyInputs`, the live
-`Resampler` in push mode): JointState and HandCommand messages built with the message factory (stamps in
-integer nanoseconds, as on the wire), camera frames with their capture stamps. A frame is rendered only when a
-tick uses it (the resampler takes a callable and calls it on first use), which is invisible to the policy:
+at the streams' own rates (the privileged scene state too, for a spec that reads it), and feeds it through the
+node's own input routing (`PolicyInputs`, the live `Resampler` in push mode): JointState and HandCommand
+messages built with the message factory (stamps in integer nanoseconds, as on the wire), camera frames with
+their capture stamps. A frame is rendered only when a tick uses it (the resampler takes a callable and calls it
+on first use), which is invisible to the policy:
 the image is the one the camera would have sent, passed through the spec's transport (a JPEG round trip for
 `compressed` cameras) and resized by the resampler's own resize.
 

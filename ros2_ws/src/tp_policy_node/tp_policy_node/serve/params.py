@@ -99,8 +99,8 @@ def topic_defaults(spec: CellSpec, sources: tuple[str, ...] | None = None) -> di
     """{'topics.<input>': topic} for every input the checkpoint's spec reads, and the chunk output.
 
     Inputs: 'follower', 'leader', 'hand', 'hand_command_applied', 'scene' (the simulator's privileged scene
-    state) (the ones the state or the conditioning read) and 'camera.<name>' for each policy camera. `sources` restricts the joint inputs (the resampler's
-    own list, when given).
+    state; the ones the state or the conditioning read) and 'camera.<name>' for each policy camera. `sources`
+    restricts the joint inputs (the resampler's own list, when given).
     """
     used = {f.source for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
     if sources is not None:
