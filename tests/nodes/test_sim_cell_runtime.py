@@ -111,3 +111,25 @@ def test_sim_cell_parameters():
         params_from_values(SimCellNodeParams, {"clock": "gps"})
     p = params_from_values(SimCellNodeParams, {})
     assert (p.host, p.clock, p.real_time_factor, p.cameras) == ("127.0.0.1", "wall", 1.0, True)
+
+
+def test_sim_cell_publishes_the_true_scene_state_at_the_spec_rate(sim_spec):
+    """The sim_cell node's /sim/scene_state (privileged): 50 Hz on the sim clock, the spec's names, the scene's
+    values (no operator: the mug stands where the seed put it)."""
+    scenes = []
+    p = params_from_values(SimCellNodeParams, {"port": 0, "clock": "sim", "real_time_factor": 2.0,
+                                               "cameras": False, "seed": 3})
+    runtime = SimCellRuntime(p, sim_spec, on_scene_state=lambda stamp, scene: scenes.append((stamp, scene)))
+    t0 = runtime.t_s
+    runtime.start()
+    time.sleep(0.5)
+    runtime.stop()
+    advanced = runtime.t_s - t0
+    assert sim_spec.scene is not None and abs(len(scenes) - advanced * sim_spec.scene.rate_hz) <= 2
+    stamps = [s for s, _ in scenes]
+    assert all(b - a == pytest.approx(0.02, abs=0.0025) for a, b in zip(stamps, stamps[1:]))
+    names, values = scenes[-1][1].names, scenes[-1][1].values
+    assert names == sim_spec.scene.joints
+    layout = runtime.cell.layout
+    np.testing.assert_allclose([values[names.index("mug_x")], values[names.index("mug_y")]], layout.mug_xy_m)
+    assert values[names.index("mug_up_z")] == pytest.approx(1.0)

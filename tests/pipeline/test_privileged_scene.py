@@ -8,6 +8,8 @@ episode fed by the harness, and the refusal of that checkpoint on the real cell.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -120,12 +122,28 @@ def test_privileged_dataset_has_the_scene_columns_by_name(priv_dataset, place_de
         np.testing.assert_array_equal(scene[i], msgs[t_ns].astype(scene.dtype))
 
 
-def test_live_privileged_observation_equals_the_converters(priv_dataset, place_demo, priv_spec, typestore):
+def _with_cameras(spec: CellSpec) -> CellSpec:
+    """What a user writes for cameras + scene: the privileged spec with `conditioning.cameras: [front, wrist]`."""
+    data = spec.to_dict()
+    data["conditioning"]["cameras"] = ["front", "wrist"]
+    return CellSpec.from_dict(data)
+
+
+@pytest.mark.parametrize("cameras", [False, True], ids=["state_only", "scene_and_cameras"])
+def test_live_privileged_observation_equals_the_converters(priv_dataset, place_demo, priv_spec, typestore, cameras,
+                                                           tmp_path):
     """The policy node's routing (topics from the spec, PolicyInputs) gives bit-exactly the training windows."""
-    with DatasetFile(priv_dataset) as ds:
+    spec, path = priv_spec, priv_dataset
+    if cameras:
+        spec, path = _with_cameras(priv_spec), tmp_path / "scene_and_cameras.hdf5"
+        assert spec.observation_kind == "privileged + cameras"
+        convert_bags([place_demo[1]], spec, path, progress=False, config=None)
+    priv_spec = spec
+    with DatasetFile(path) as ds:
         demo = ds.load_demo(ds.demo_names[0])
     topics = topic_defaults(priv_spec)
-    assert topics["topics.scene"] == "/sim/scene_state" and not any(k.startswith("topics.camera") for k in topics)
+    assert topics["topics.scene"] == "/sim/scene_state"
+    assert any(k.startswith("topics.camera") for k in topics) == cameras
     routes = input_routes(topics)
     inputs = PolicyInputs(Resampler(priv_spec))
     ticks = list(enumerate(demo.timestamps_s.tolist()))
@@ -144,7 +162,9 @@ def test_live_privileged_observation_equals_the_converters(priv_dataset, place_d
                 np.testing.assert_array_equal(obs.low_dim.astype(np.float32), train.low_dim.astype(np.float32))
                 np.testing.assert_array_equal(obs.state_history.astype(np.float32),
                                               train.state_history.astype(np.float32))
-                assert obs.images == {} and train.images == {}
+                assert set(obs.images) == set(train.images) == ({"front", "wrist"} if cameras else set())
+                for c in obs.images:
+                    np.testing.assert_array_equal(obs.images[c], train.images[c])
                 compared += 1
     assert compared >= len(demo) - 1 and inputs.received["scene"] > 5 * compared - 10
 
@@ -215,3 +235,36 @@ def test_a_scene_source_without_a_scene_stream_is_a_config_error():
     with pytest.raises(Exception) as err:
         CellSpec.from_dict(data)
     assert "conditioning.low_dim[1].source" in str(err.value) and "scene" in str(err.value)
+
+
+QUICK_PRIVILEGED = """\
+spec: cell_sim_privileged
+demos: {episodes: 2}
+replay_episodes: 1
+training: {methods: [temporal]}
+runs: [{method: temporal, nfe: 2, episodes: 1, videos: [0], contact_sheet: true}]
+headline: [temporal, 2]
+"""
+
+
+def test_quick_main_job_runs_end_to_end_on_the_privileged_spec(tool, tmp_path):
+    """demos -> bags -> dataset -> train -> evaluate -> report with `spec: cell_sim_privileged` (the CI variant,
+    trimmed to one method and one evaluation); the report and the evaluation name the observation kind."""
+    cfg = tmp_path / "privileged.yaml"
+    cfg.write_text(QUICK_PRIVILEGED)
+    out = tmp_path / "quick_priv"
+    proc = tool("demo.py", "--quick", "--task", "lift", "--config", str(cfg), "--out", str(out), timeout=170.0)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report = (out / "report" / "report.md").read_text()
+    assert "Observation: `privileged (state only)` (cell spec `cell_sim_privileged`)" in report
+    assert "Every row: task `lift`, observation `privileged (state only)`" in report
+    with DatasetFile(out / "data" / "demos.hdf5") as ds:
+        assert ds.spec.privileged
+        demo = ds.load_demo(ds.demo_names[0])
+    assert demo.obs["scene_state"].shape[1] == len(SCENE_STATE_NAMES)
+    assert not any(k.endswith("_image") for k in demo.obs)  # state only: no frames in the dataset
+    ev = json.loads((out / "eval" / "temporal_nfe2" / "eval.json").read_text())
+    assert ev["checkpoint"]["observation"] == "privileged (state only)"
+    assert ev["checkpoint"]["cell_spec"] == "wam_mug_hang_sim_privileged"
+    episode = ev["episodes"][0]
+    assert episode["chunks"] > 0 and not episode["tick_problems"], episode["tick_problem_examples"]

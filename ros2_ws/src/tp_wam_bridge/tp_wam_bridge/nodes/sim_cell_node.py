@@ -5,7 +5,9 @@
     ros2 run tp_wam_bridge sim_cell --ros-args -p operator:=ph    # the scripted teleoperator drives the leader
 
 It serves the simulated arms over the bridge's datagram protocol on 127.0.0.1 (the bridge's `backend:=sim`),
-publishes the two cameras (sensor-data QoS) and, with clock:=sim, /clock. With leader:=recorded the leader
+publishes the two cameras (sensor-data QoS), the simulator's true scene state when the spec has a `scene`
+stream (/sim/scene_state, sensor_msgs/JointState: the privileged observation of cell_sim_privileged) and,
+with clock:=sim, /clock. With leader:=recorded the leader
 follows recorded joint states (replay.launch.py). The runtime is tp_wam_bridge.serve.sim_cell (no ROS).
 """
 
@@ -23,6 +25,7 @@ from tp_msgs.msg import HandCommand
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.msgs.convert import (
     MessageError,
+    arrays_to_joint_state,
     hand_command_to_msg,
     joint_state_to_arrays,
     make_time,
@@ -48,6 +51,8 @@ class SimCellNode(Node):
         on_set_validator(self, lambda updates: apply_updates(self.params, updates, running=True), log)
         self.clock_pub = self.create_publisher(Clock, "/clock", 10) if p.clock == "sim" else None
         self.hand_pub = self.create_publisher(HandCommand, spec.hand.command_topic, reliable(10))
+        self.scene_pub = (self.create_publisher(JointState, spec.scene.topic, reliable(10))
+                          if spec.scene is not None else None)
         self.image_pubs = {}
         if p.cameras:
             for cam in spec.cameras:
@@ -56,6 +61,7 @@ class SimCellNode(Node):
         self.runtime = SimCellRuntime(
             p, spec, ros_now=self._now_s,
             on_clock=self._publish_clock, on_hand_command=self._publish_hand_command, on_image=self._publish_image,
+            on_scene_state=self._publish_scene_state if self.scene_pub is not None else None,
         )
         if p.leader == "recorded":
             leader_topic = p.recorded_leader_topic or recorded(spec.leader.topic)
@@ -79,6 +85,10 @@ class SimCellNode(Node):
 
     def _publish_hand_command(self, cmd) -> None:
         publish_while_up(self, self.hand_pub, hand_command_to_msg(self.factory, cmd))
+
+    def _publish_scene_state(self, stamp_s: float, scene) -> None:
+        msg = arrays_to_joint_state(self.factory, stamp_s, scene.names, scene.values)
+        publish_while_up(self, self.scene_pub, msg)
 
     def _publish_image(self, camera: str, stamp_s: float, rgb) -> None:
         cam, pub = self.image_pubs[camera]

@@ -186,7 +186,8 @@ class SimCellRuntime:
 
     Callbacks (all optional, called from the simulation thread except on_image): `on_clock(t_s)` at
     `clock_rate_hz` of simulated time (clock 'sim'), `on_hand_command(cmd)` for the scripted operator's
-    buttons, `on_image(camera, stamp_s, rgb)` from the camera thread.
+    buttons, `on_image(camera, stamp_s, rgb)` from the camera thread, `on_scene_state(stamp_s, scene)` at the
+    spec's scene rate when the spec has a `scene` stream (the simulator's privileged true scene state).
     """
 
     def __init__(
@@ -197,6 +198,7 @@ class SimCellRuntime:
         on_clock: Callable[[float], None] | None = None,
         on_hand_command: Callable[[HandCommandData], None] | None = None,
         on_image: Callable[[str, float, np.ndarray], None] | None = None,
+        on_scene_state: Callable[[float, object], None] | None = None,
     ):
         from tp_wam_bridge.backends.udp_server import UdpReferenceServer
         from tp_wam_bridge.sim.cell import SimCell
@@ -242,6 +244,8 @@ class SimCellRuntime:
         if self._camera_rates and on_image is not None:
             self.cameras = CameraWorker(self.cell.render, on_image)
         self._clock_rate = RateSchedule(params.clock_rate_hz)
+        self.on_scene_state = on_scene_state
+        self._scene_rate = RateSchedule(spec.scene.rate_hz) if spec.scene is not None else None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.started_s: float | None = None  # simulated time of the first step
@@ -279,6 +283,8 @@ class SimCellRuntime:
             due = tuple(name for name, rate in self._camera_rates.items() if rate.due(t))
             if due:
                 self.cameras.post(self._stamp(), due, self.cell.snapshot())
+        if self._scene_rate is not None and self.on_scene_state is not None and self._scene_rate.due(t):
+            self.on_scene_state(self._stamp(), self.cell.scene_state())
         if self.params.clock == "sim" and self.on_clock is not None and self._clock_rate.due(t):
             self.on_clock(t)
 
