@@ -25,7 +25,8 @@ from tp_wam_bridge.config_io import ConfigError, load_yaml
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bags", nargs="+", help="bag folders, .mcap / .db3 files, or folders of bags")
-    p.add_argument("--spec", default="cell_sim", help="cell spec YAML or built-in name (cell_sim, cell_real)")
+    p.add_argument("--spec", default="cell_sim",
+                   help="cell spec YAML or built-in name (cell_sim, cell_real, cell_sim_privileged)")
     p.add_argument("--out", required=True, help="dataset file to write (.hdf5)")
     p.add_argument("--workers", type=int, default=1, help="bags converted in parallel (processes)")
     p.add_argument("--config", help="converter config YAML (ConverterConfig: episodes, stamp policies, ...)")

@@ -25,7 +25,8 @@ from tp_wam_bridge.config_io import ConfigError, atomic_write_text, load_yaml
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bags", nargs="+", help="bag folders, .mcap / .db3 files, or folders of bags")
-    p.add_argument("--spec", default="cell_sim", help="cell spec YAML or built-in name (cell_sim, cell_real)")
+    p.add_argument("--spec", default="cell_sim",
+                   help="cell spec YAML or built-in name (cell_sim, cell_real, cell_sim_privileged)")
     p.add_argument("--config", help="converter config YAML: grade the bag by its policies")
     p.add_argument("--on-gap", choices=["split", "drop"], help="as tools/convert_bags.py --on-gap")
     p.add_argument("--backward-stamps", choices=["drop", "fail"], help="as tools/convert_bags.py --backward-stamps")

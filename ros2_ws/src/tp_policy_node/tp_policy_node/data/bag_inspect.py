@@ -434,6 +434,8 @@ def inspect_bag(path, spec: CellSpec | None = None, salvage: bool = True,
         for topic, exp in expected.items():
             st = stats.get(topic)
             where = f"{name}: {exp.role} ({topic})"
+            if st is None and exp.role == "scene" and not exp.required:
+                continue  # the simulator's privileged scene state: only simulated bags have it, and none need it
             if st is None or st.count == 0:
                 (errors if exp.required else warnings).append(
                     f"{where}: {'missing' if st is None else 'no messages'}"

@@ -63,6 +63,8 @@ def demo_topics(spec: CellSpec) -> list[str]:
     recording_topics), computed here without it so the recorder helper needs nothing of the learning side."""
     topics = [spec.follower.topic, spec.leader.topic, spec.hand.state.topic, spec.hand.applied_topic,
               spec.hand.command_topic, *(c.topic for c in spec.cameras), spec.topics.arbitration]
+    if spec.scene is not None:  # the simulated cell's privileged scene state (sim_cell publishes it)
+        topics.append(spec.scene.topic)
     if spec.topics.action_chunk not in topics:
         topics.append(spec.topics.action_chunk)
     return list(dict.fromkeys(topics))
