@@ -27,7 +27,7 @@ from pathlib import Path
 
 from tp_policy_node.pipeline.config import MainJobConfig, quick_config
 from tp_policy_node.pipeline.main_job import MainJob
-from tp_policy_node.pipeline.report import write_report
+from tp_policy_node.pipeline.report import observation_kind, write_report
 from tp_policy_node.pipeline.stages import PipelineError
 from tp_policy_node.train.config import deep_merge
 from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dict
@@ -69,7 +69,8 @@ def main(argv=None) -> int:
             print(f"finished: {', '.join(job.skipped) or 'nothing'}")
             print("to run:   " + (", ".join(j.name for j in jobs) or "nothing"))
             return 0
-        print(f"main job `{config.name}` on task {config.sim.task} into {out} ({config.cores} cores)", flush=True)
+        print(f"main job `{config.name}` on task {config.sim.task}, spec {config.spec} (observation "
+              f"{observation_kind(config.spec)}) into {out} ({config.cores} cores)", flush=True)
         job.run(report=False)
         report = write_report(job, command)
     except PipelineError as exc:
