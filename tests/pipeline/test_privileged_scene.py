@@ -23,12 +23,13 @@ from tp_policy_node.data.resampler import NotReady, Resampler
 from tp_policy_node.data.windows import observation_at
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.evaluation.episode import run_episode
-from tp_policy_node.evaluation.runner import load_policy
+from tp_policy_node.evaluation.runner import evaluate, load_policy
 from tp_policy_node.serve.inputs import PolicyInputs, input_routes
 from tp_policy_node.serve.params import topic_defaults
 from tp_policy_node.train.config import build_train_config
 from tp_policy_node.train.trainer import Trainer
 from tp_wam_bridge.cell_spec import CellSpec, load_cell_spec
+from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.control.config import load_bridge_config
 from tp_wam_bridge.msgs import convert as cv
 from tp_wam_bridge.sim.cell import SimCell
@@ -229,12 +230,25 @@ def test_privileged_checkpoint_is_refused_on_the_real_cell_naming_both(priv_ckpt
     assert "privileged (state only)" in text and "scene_state" in text
 
 
+def test_evaluate_without_a_spec_runs_a_privileged_checkpoint_on_its_own_spec(priv_ckpt):
+    cfg = EvalConfig(episodes=1, max_episode_s=1.0, latency="fixed", replan="tick", transport_every=0,
+                     contact_sheet_episode=None, nfe=1, backend="eager")
+    report = evaluate(priv_ckpt, cfg, spec=None, sim_config=PLACE)
+    assert report["checkpoint"]["cell_spec"] == "wam_mug_hang_sim_privileged"
+    assert report["checkpoint"]["observation"] == "privileged (state only)"
+    assert report["episodes"][0]["chunks"] > 0
+
+
 def test_a_scene_source_without_a_scene_stream_is_a_config_error():
     data = load_cell_spec("cell_real").to_dict()
     data["conditioning"]["low_dim"].append({"key": "scene_state", "source": "scene", "field": "position"})
-    with pytest.raises(Exception) as err:
+    with pytest.raises(ConfigError) as err:
         CellSpec.from_dict(data)
-    assert "conditioning.low_dim[1].source" in str(err.value) and "scene" in str(err.value)
+    assert err.value.key == "conditioning.low_dim[1].source" and "no" in str(err.value)
+    data = load_cell_spec("cell_sim_privileged").to_dict()
+    data["conditioning"]["low_dim"][1]["field"] = "velocity"
+    with pytest.raises(ConfigError, match="only has field 'position'"):
+        CellSpec.from_dict(data)
 
 
 QUICK_PRIVILEGED = """\

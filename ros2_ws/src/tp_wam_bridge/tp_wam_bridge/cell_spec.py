@@ -164,7 +164,7 @@ class ResampleSpec:
     joints: Literal["interpolate", "asof"] = "interpolate"
     stamps: Literal["header", "receive"] = "header"
     max_joint_gap_s: float = 0.05  # a joint stream gap longer than this is a gap in the demo
-    max_hand_staleness_s: float = 0.25  # hand state / applied command older than this at a tick is stale
+    max_hand_staleness_s: float = 0.25  # hand state / applied command / scene state older than this at a tick is stale
 
     def validate(self) -> None:
         _check_positive(self.max_joint_gap_s, "max_joint_gap_s")
@@ -284,6 +284,8 @@ class CellSpec:
                                       "source 'scene' (the simulator's privileged scene state) needs a `scene` "
                                       "stream in the spec (scene: {topic, joints, rate_hz}); the real cell has none")
                 available = self.source_joints(f.source)
+                if f.source == "scene" and f.field != "position":
+                    raise ConfigError(f"{group}[{i}].field", "the scene state only has field 'position'")
                 if f.source == "hand_command_applied" and f.field != "velocity":
                     raise ConfigError(f"{group}[{i}].field", "hand_command_applied only has field 'velocity'")
                 missing = [j for j in f.joints if j not in available]

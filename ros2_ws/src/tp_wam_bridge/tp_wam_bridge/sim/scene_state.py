@@ -13,6 +13,8 @@ fallen, while the unit vectors are continuous in the pose and bounded in [-1, 1]
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 SCENE_STATE_NAMES = (
@@ -49,13 +51,10 @@ def scene_columns(joints: tuple[str, ...]) -> np.ndarray:
     return np.array([SCENE_STATE_NAMES.index(j) for j in joints], dtype=np.intp)
 
 
+@dataclass(frozen=True)
 class SceneState:
     """The scene values of a spec's `scene.joints` (in that order) at `stamp_s` [s]."""
 
-    __slots__ = ("stamp_s", "names", "values")
-
-    def __init__(self, stamp_s: float, names: tuple[str, ...], values: np.ndarray):
-        self.stamp_s, self.names, self.values = float(stamp_s), tuple(names), values
-
-    def __repr__(self) -> str:
-        return f"SceneState(t={self.stamp_s:.3f}, {dict(zip(self.names, np.round(self.values, 4).tolist()))})"
+    stamp_s: float
+    names: tuple[str, ...]
+    values: np.ndarray
