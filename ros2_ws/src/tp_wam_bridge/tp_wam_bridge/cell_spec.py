@@ -29,7 +29,6 @@ from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dic
 #   scene: the simulated cell's true scene state (privileged: object poses no real cell measures), a
 #          sensor_msgs/JointState whose `position` holds the values of SCENE_STATE_NAMES
 Source = Literal["follower", "leader", "hand", "hand_command_applied", "scene"]
-JOINT_STATE_SOURCES = ("follower", "leader", "hand", "scene")
 # Columns of tp_msgs/HandCommand in the state vector [rad/s].
 HAND_COMMAND_COLUMNS = ("bhand_spread_vel", "bhand_grasp_vel")
 
