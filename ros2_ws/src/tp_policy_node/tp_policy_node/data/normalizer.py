@@ -4,6 +4,8 @@ State and action share one representation, so x0 and x1 share ONE normalizer fit
 (method.md). Each dimension's spread is max(std, range_fraction * (max - min), min_spread): a nearly constant
 dimension (a gripper that rarely moves) would otherwise blow up to huge normalized values and make the temporal
 coupling look worse than pure noise. The same class (fitted separately) normalizes low-dim conditioning.
+It also keeps each dimension's data range (`low`, `high`): the policy clamps its chunks to the demos' range
+(policy/processing.py `clamp_to_range`), as Diffusion Policy clips its actions to the normalized data range.
 """
 
 from __future__ import annotations
@@ -29,11 +31,19 @@ class NormalizerConfig:
 class Normalizer:
     """x_norm = (x - mean) / spread per dimension; works on numpy arrays and torch tensors (last axis = D)."""
 
-    def __init__(self, mean, spread, names=None):
+    def __init__(self, mean, spread, names=None, low=None, high=None):
         self.mean = np.asarray(mean, dtype=np.float64).reshape(-1)
         self.spread = np.asarray(spread, dtype=np.float64).reshape(-1)
         if self.mean.shape != self.spread.shape:
             raise ValueError(f"normalizer mean {self.mean.shape} and spread {self.spread.shape} differ")
+        # The fitted data's range; None for records written before it was kept (then nothing is clamped).
+        self.low = None if low is None else np.asarray(low, dtype=np.float64).reshape(-1)
+        self.high = None if high is None else np.asarray(high, dtype=np.float64).reshape(-1)
+        if (self.low is None) != (self.high is None) or (
+            self.low is not None and (self.low.shape != self.mean.shape or self.high.shape != self.mean.shape
+                                      or not np.all(self.low <= self.high))
+        ):
+            raise ValueError("normalizer low/high must both be given, match the mean's shape and have low <= high")
         if not (np.all(np.isfinite(self.mean)) and np.all(np.isfinite(self.spread)) and np.all(self.spread > 0)):
             raise ValueError("normalizer mean/spread must be finite and spread > 0")
         self.names = tuple(names) if names is not None else tuple(str(i) for i in range(self.dim))
@@ -60,7 +70,7 @@ class Normalizer:
         std = data.std(axis=0)
         span = data.max(axis=0) - data.min(axis=0)
         spread = np.maximum(np.maximum(std, config.range_fraction * span), config.min_spread)
-        return cls(data.mean(axis=0), spread, names)
+        return cls(data.mean(axis=0), spread, names, data.min(axis=0), data.max(axis=0))
 
     def _check(self, x) -> None:
         if x.shape[-1] != self.dim:
@@ -82,12 +92,15 @@ class Normalizer:
 
     def to_dict(self) -> dict:
         # Python floats print their shortest round-tripping repr, so JSON preserves the float64 values exactly.
-        return {"names": list(self.names), "mean": self.mean.tolist(), "spread": self.spread.tolist()}
+        out = {"names": list(self.names), "mean": self.mean.tolist(), "spread": self.spread.tolist()}
+        if self.low is not None:
+            out |= {"low": self.low.tolist(), "high": self.high.tolist()}
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> "Normalizer":
         try:
-            return cls(data["mean"], data["spread"], data.get("names"))
+            return cls(data["mean"], data["spread"], data.get("names"), data.get("low"), data.get("high"))
         except KeyError as exc:
             raise ValueError(f"normalizer record lacks {exc.args[0]!r}") from None
 

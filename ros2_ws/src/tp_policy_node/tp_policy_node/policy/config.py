@@ -100,6 +100,13 @@ class InferenceConfig:
     nfe: int | None = None  # None: the method's default (10 for temporal/cfm, 100 for ddpm)
     sampler: str | None = None  # temporal: ode | sde | heun; cfm: ode | heun; ddpm: ddpm | ddim
     noise_scale: float | None = None  # temporal sde: g = noise_scale * gamma (default 1)
+    # Chunks are clamped to the training states' range widened by this fraction of it per dimension (None: off);
+    # see policy/processing.py clamp_to_range. Checkpoints without a stored range are not clamped.
+    clamp_margin: float | None = 0.05
+
+    def validate(self) -> None:
+        if self.clamp_margin is not None and not self.clamp_margin >= 0:
+            raise ConfigError("clamp_margin", f"must be >= 0 or null, got {self.clamp_margin}")
 
 
 @dataclass(frozen=True)

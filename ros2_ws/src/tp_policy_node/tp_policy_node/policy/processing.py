@@ -77,6 +77,21 @@ def observation_batch(
     return batch
 
 
-def chunk_positions(x1_normalized: torch.Tensor, state_norm: Normalizer) -> np.ndarray:
-    """Network output (H, D) normalized -> joint-space chunk (H, D) float64 in the state's units."""
-    return state_norm.unnormalize(x1_normalized.detach().to("cpu", torch.float64).numpy())
+def chunk_positions(x1_normalized: torch.Tensor, state_norm: Normalizer, clamp_margin: float | None = None) -> np.ndarray:
+    """Network output (H, D) normalized -> joint-space chunk (H, D) float64 in the state's units, clamped to the
+    training data's range widened by `clamp_margin` x that range per dimension (None: not clamped)."""
+    chunk = state_norm.unnormalize(x1_normalized.detach().to("cpu", torch.float64).numpy())
+    return clamp_to_range(chunk, state_norm, clamp_margin)
+
+
+def clamp_to_range(chunk: np.ndarray, state_norm: Normalizer, margin: float | None) -> np.ndarray:
+    """Clamp every row to [low - margin (high - low), high + margin (high - low)] of the training states.
+
+    A learned chunk that leaves the demos' range extrapolates: measured on `place`, a policy asked for wam_j6 at
+    -1.7..-1.9 rad where the demos never went below -1.48 (its limit is -1.60); the bridge rightly refused those
+    chunks and held the arm, and the policy, seeing itself held, kept asking: 23 % of its chunks refused. The
+    demos' range is what the policy knows; beyond it nothing it outputs is learned."""
+    if margin is None or state_norm.low is None:
+        return chunk
+    width = state_norm.high - state_norm.low
+    return np.clip(chunk, state_norm.low - margin * width, state_norm.high + margin * width)
