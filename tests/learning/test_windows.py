@@ -129,3 +129,28 @@ def test_normalizer_round_trip_and_floor():
         norm.normalize(np.zeros((4, 2)))
     with pytest.raises(ValueError, match="NaN or Inf"):
         Normalizer.fit(np.array([[np.nan, 1.0]]))
+
+
+def test_normalizer_keeps_the_data_range_and_the_policy_clamps_to_it():
+    from tp_policy_node.policy.processing import chunk_positions, clamp_to_range
+
+    rng = np.random.default_rng(1)
+    data = rng.uniform([-1.5, 0.0], [0.5, 2.0], (400, 2))
+    norm = Normalizer.fit(data, NormalizerConfig(), names=["j6", "grip"])
+    np.testing.assert_array_equal(norm.low, data.min(0))
+    np.testing.assert_array_equal(norm.high, data.max(0))
+    again = Normalizer.from_dict(norm.to_dict())
+    np.testing.assert_array_equal(again.low, norm.low) and np.testing.assert_array_equal(again.high, norm.high)
+    # A chunk leaving the range by 1.0 in both directions is clamped to the range widened by 5 % of its width.
+    width = norm.high - norm.low
+    chunk = np.stack([norm.low - 1.0, norm.high + 1.0, (norm.low + norm.high) / 2])
+    out = chunk_positions(torch.from_numpy(norm.normalize(chunk)), norm, 0.05)
+    np.testing.assert_allclose(out[0], norm.low - 0.05 * width, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[1], norm.high + 0.05 * width, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[2], chunk[2], rtol=0, atol=1e-12)  # inside: untouched
+    np.testing.assert_allclose(clamp_to_range(chunk, norm, None), chunk)  # off
+    # A record written before the range was kept loads, and nothing is clamped.
+    old = {k: v for k, v in norm.to_dict().items() if k not in ("low", "high")}
+    np.testing.assert_allclose(clamp_to_range(chunk, Normalizer.from_dict(old), 0.05), chunk)
+    with pytest.raises(ValueError, match="low/high"):
+        Normalizer(norm.mean, norm.spread, low=norm.high + 1, high=norm.low)
