@@ -49,8 +49,8 @@ def test_film_mlp_with_a_conditioning_encoder_trains_saves_and_acts(tmp_path, le
     assert out.positions.shape == (16, 9) and len(out.trajectory) == 4 and np.all(np.isfinite(out.positions))
     # The ONNX Runtime body (the same export path as the U-Net's) gives the eager chunk.
     ort = Policy.from_checkpoint(tmp_path / "run", backend="onnx")
-    np.testing.assert_allclose(ort.act(obs, nfe=3, generator=5).positions, policy.act(obs, nfe=3, generator=5).positions,
-                               rtol=0, atol=1e-4)
+    np.testing.assert_allclose(ort.act(obs, nfe=3, generator=5).positions,
+                               policy.act(obs, nfe=3, generator=5).positions, rtol=0, atol=1e-4)
 
 
 def test_film_mlp_hoisted_field_equals_its_plain_forward(tmp_path, learn, sim_spec_dict):

@@ -5,8 +5,8 @@ resize with the same function, policy/processing.py), the low-dim window (B, To,
 the last S normalized states (B, S, D) for baselines that condition on the history. Output: one flat
 conditioning vector c = concat over the To frames of [camera features..., low-dim] (+ states), as Diffusion
 Policy flattens its observation features over time; optionally (`cond_hidden`) an MLP maps that vector to the
-FiLM input, as a state-only FiLM-MLP passes its low-dim observation through an encoder first. Random crop in training (offsets drawn by the trainer, so
-DDP ranks and resumed runs crop alike), centre crop at inference.
+FiLM input, as a state-only FiLM-MLP passes its low-dim observation through an encoder first. Random crop in
+training (offsets drawn by the trainer, so DDP ranks and resumed runs crop alike), centre crop at inference.
 """
 
 from __future__ import annotations

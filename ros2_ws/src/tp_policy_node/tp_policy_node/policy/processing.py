@@ -77,7 +77,9 @@ def observation_batch(
     return batch
 
 
-def chunk_positions(x1_normalized: torch.Tensor, state_norm: Normalizer, clamp_margin: float | None = None) -> np.ndarray:
+def chunk_positions(
+    x1_normalized: torch.Tensor, state_norm: Normalizer, clamp_margin: float | None = None
+) -> np.ndarray:
     """Network output (H, D) normalized -> joint-space chunk (H, D) float64 in the state's units, clamped to the
     training data's range widened by `clamp_margin` x that range per dimension (None: not clamped)."""
     chunk = state_norm.unnormalize(x1_normalized.detach().to("cpu", torch.float64).numpy())
