@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from tp_policy_node.pipeline.config import MainJobConfig, quick_config
+from tp_policy_node.pipeline.config import MainJobConfig, quick_config, with_baselines
 from tp_policy_node.pipeline.main_job import MainJob
 from tp_policy_node.pipeline.report import observation_kind, write_report
 from tp_policy_node.pipeline.stages import PipelineError
@@ -50,6 +50,8 @@ def main(argv=None) -> int:
     p.add_argument("--plan", action="store_true", help="print the stages that would run and exit")
     p.add_argument("--task", help=f"task of the ladder: {', '.join(TASKS)} (default: the config's sim.task, "
                    f"{DEFAULT_TASK}); changing it redoes the stages that depend on it")
+    p.add_argument("--baselines", action="store_true",
+                   help="also train and evaluate the CFM and DDPM baselines (about 10 more minutes on 2 cores)")
     args = p.parse_args(argv)
     given = argv if argv is not None else sys.argv[1:]
     command = " ".join(shlex.quote(a) for a in ["python", "tools/demo.py", *given])
@@ -57,6 +59,8 @@ def main(argv=None) -> int:
         config = load_config(args)
         if args.task is not None:
             config = dataclasses.replace(config, sim=with_task(config.sim, args.task))
+        if args.baselines:
+            config = with_baselines(config)
     except ConfigError as exc:
         print(f"demo.py: config error: {exc}", file=sys.stderr)
         return 2

@@ -54,6 +54,9 @@ class EvalConfig:
     transport_every: int = 1  # transport cost / straightness of every n-th chunk (0: never)
     videos: tuple[int, ...] = ()  # episode indices (0-based) recorded as mp4 (both cameras side by side)
     video_fps: float = 15.0
+    # Record every episode and keep the videos of the first success and the first failure (rendering costs about
+    # 2 ms per frame pair: ~1 s per 30 s episode at 15 fps), beside any `videos` asked for by index.
+    outcome_videos: bool = False
     contact_sheet_episode: int | None = 0  # episode whose camera frames are kept for a contact sheet
     contact_sheet_times_s: tuple[float, ...] = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0)
     allow_demo_seeds: bool = False  # evaluate on training scenes anyway (never for reported numbers)

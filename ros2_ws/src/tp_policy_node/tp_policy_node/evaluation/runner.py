@@ -72,7 +72,7 @@ def run_episodes(ckpt, spec: CellSpec, config: EvalConfig, sim_config: SimCellCo
     seeds = config.episode_seeds()
     jobs = []
     for i, s in enumerate(seeds):
-        video = _video_path(out_dir, i, s) if i in config.videos else None
+        video = _video_path(out_dir, i, s) if i in config.videos or config.outcome_videos else None
         keep = config.contact_sheet_episode == i
         jobs.append((i, s, config, sim_config, bridge_config, video, keep))
     results: list[EpisodeResult] = []
@@ -84,7 +84,7 @@ def run_episodes(ckpt, spec: CellSpec, config: EvalConfig, sim_config: SimCellCo
             results.append(_run_job(job))
             if progress:
                 progress(results[-1], len(results), len(jobs))
-        return results
+        return _keep_outcome_videos(results, config)
     ctx = mp.get_context("spawn")  # torch's thread pools do not survive fork
     with ProcessPoolExecutor(max_workers=min(config.workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
                              initargs=(str(ckpt), spec, config.threads, config.backend)) as pool:
@@ -93,6 +93,23 @@ def run_episodes(ckpt, spec: CellSpec, config: EvalConfig, sim_config: SimCellCo
             results.append(fut.result())
             if progress:
                 progress(results[-1], len(results), len(jobs))
+    return _keep_outcome_videos(results, config)
+
+
+def _keep_outcome_videos(results: list[EpisodeResult], config: EvalConfig) -> list[EpisodeResult]:
+    """With outcome_videos: delete every recorded video but the first success's, the first failure's and those
+    asked for by index."""
+    if not config.outcome_videos:
+        return results
+    keep = set(config.videos)
+    for wanted in (True, False):
+        first = next((r for r in results if r.success == wanted and r.video), None)
+        if first is not None:
+            keep.add(first.index)
+    for r in results:
+        if r.video and r.index not in keep:
+            Path(r.video).unlink(missing_ok=True)
+            r.video = None
     return results
 
 

@@ -36,7 +36,7 @@ class DemosConfig:
 @dataclass(frozen=True)
 class TrainingConfig:
     preset: str = "cpu"
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = ("temporal",)  # the baselines too with tools/demo.py --baselines
     steps: int = 1500
     batch_size: int = 64
     seed: int = 0
@@ -73,6 +73,7 @@ class EvalRun:
     sampler: str | None = None
     noise_scale: float | None = None
     videos: tuple[int, ...] = ()  # episode indices recorded as mp4
+    outcome_videos: bool = False  # also keep a video of the first successful and the first failed episode
     contact_sheet: bool = False
 
     def validate(self) -> None:
@@ -92,14 +93,24 @@ class EvalRun:
 
 
 def _default_runs() -> tuple[EvalRun, ...]:
-    # Episode counts sized to the 20-minute budget on 2 cores: measured 2026-12-14 with 20 DDPM-100 episodes
-    # (535 s, the longest job: 100 network evaluations per chunk) and 10 per sweep point, the job took 1289 s.
-    main = (
-        EvalRun("temporal", 10, 30, videos=(0,), contact_sheet=True),
-        EvalRun("cfm", 10, 20, videos=(0,)),
-        EvalRun("ddpm", 100, 10, sampler="ddpm", videos=(0,)),
+    # Temporal Policy only (issue 17): its 10-NFE headline on 30 held-out scenes with a video of a success and of a
+    # failure, 1 NFE on 30 (the one-step claim), 2 and 4 NFE on fewer. The baselines come with --baselines.
+    return (
+        EvalRun("temporal", 10, 30, outcome_videos=True, contact_sheet=True),
+        EvalRun("temporal", 1, 30),
+        EvalRun("temporal", 2, 10),
+        EvalRun("temporal", 4, 10),
     )
-    sweep = tuple(EvalRun(m, n, 8) for m in ("temporal", "cfm") for n in (1, 2, 4))
+
+
+BASELINE_METHODS = ("cfm", "ddpm")
+
+
+def baseline_runs() -> tuple[EvalRun, ...]:
+    """CFM and DDPM (DDIM below 100 steps) beside Temporal Policy: what `tools/demo.py --baselines` adds. Sized
+    as measured 2026-12-14: DDPM-100 is the longest job (100 network evaluations per chunk)."""
+    main = (EvalRun("cfm", 10, 20, videos=(0,)), EvalRun("ddpm", 100, 10, sampler="ddpm", videos=(0,)))
+    sweep = tuple(EvalRun("cfm", n, 8) for n in (1, 2, 4))
     sweep += tuple(EvalRun("ddpm", n, 8, sampler="ddim") for n in (2, 4, 10))
     return main + sweep
 
@@ -143,6 +154,14 @@ class MainJobConfig:
             raise ConfigError("runs", f"duplicate evaluation runs {dup}")
 
 
+def with_baselines(config: MainJobConfig) -> MainJobConfig:
+    """The job with CFM and DDPM trained and evaluated beside Temporal Policy (runs already named are kept)."""
+    methods = tuple(dict.fromkeys((*config.training.methods, *BASELINE_METHODS)))
+    names = {r.name for r in config.runs}
+    runs = config.runs + tuple(r for r in baseline_runs() if r.name not in names)
+    return dataclasses.replace(config, training=dataclasses.replace(config.training, methods=methods), runs=runs)
+
+
 def quick_config() -> MainJobConfig:
     """The CI variant: a handful of demos, a few training steps, short episodes. Checks that the pipeline runs
     and writes its report, not that the policies succeed."""
@@ -150,7 +169,8 @@ def quick_config() -> MainJobConfig:
         name="quick",
         demos=DemosConfig(episodes=3),
         replay_episodes=1,
-        training=TrainingConfig(steps=30, batch_size=16, set={"val_every": 30, "ckpt_every": 30, "log_every": 5}),
+        training=TrainingConfig(methods=METHODS, steps=30, batch_size=16,
+                                set={"val_every": 30, "ckpt_every": 30, "log_every": 5}),
         # backend eager: the CI variant checks the pipeline, not inference speed, and skips the int8 export.
         eval=dataclasses.replace(EvalConfig(latency="cpu", backend="eager"), max_episode_s=4.0,
                                  contact_sheet_times_s=(0.0, 1.0, 2.0, 3.0)),

@@ -209,6 +209,7 @@ class StageGraph:
             cfg = to_dict(base)
             cfg.update({"episodes": run.episodes, "nfe": run.nfe, "sampler": run.sampler,
                         "noise_scale": run.noise_scale, "videos": list(run.videos), "workers": 1, "threads": 1,
+                        "outcome_videos": run.outcome_videos,
                         "contact_sheet_episode": 0 if run.contact_sheet else None})
             ckpt = run_dir / "checkpoints" / checkpoint if checkpoint else run_dir
             return self._evaluate_job(stage, cfg, out, ["--ckpt", str(ckpt)])
@@ -256,7 +257,8 @@ class StageGraph:
     def _marker(self, stage: Stage):
         def on_success(job: Job) -> None:
             self.store.mark(stage.name, stage.fingerprint, stage.artifact,
-                            {"wall_s": job.wall_s, "cpu_s": job.cpu_s, "command": job.argv}, stage.content_digest)
+                            {"wall_s": job.wall_s, "cpu_s": job.cpu_s, "peak_rss_mb": job.peak_rss_mb,
+                             "command": job.argv}, stage.content_digest)
         return on_success
 
     def _todo(self, stage: Stage) -> bool:
@@ -322,7 +324,8 @@ class StageGraph:
             "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(time.time() - wall_s)),
             "wall_s": wall_s,
             "skipped": list(self.skipped),
-            "jobs": [{"name": j.name, "wall_s": j.wall_s, "cpu_s": j.cpu_s, "started_s": j.started_s,
+            "jobs": [{"name": j.name, "wall_s": j.wall_s, "cpu_s": j.cpu_s, "peak_rss_mb": j.peak_rss_mb,
+                      "started_s": j.started_s,
                       "returncode": j.returncode} for j in jobs],
         })
         save_json({"invocations": history}, path)

@@ -34,6 +34,7 @@ class Job:
     # Filled in when it ran:
     wall_s: float = 0.0
     cpu_s: float = 0.0
+    peak_rss_mb: float = 0.0  # the largest resident set of the job's process tree (ru_maxrss)
     returncode: int | None = None
     started_s: float | None = None  # since the scheduler started
 
@@ -94,6 +95,7 @@ def run_jobs(jobs: Sequence[Job], slots: int, echo: Callable[[str], None] = prin
                 busy -= job.cores
                 job.wall_s = time.perf_counter() - start
                 job.cpu_s = usage.ru_utime + usage.ru_stime
+                job.peak_rss_mb = usage.ru_maxrss / 1024.0  # Linux reports KiB
                 job.returncode = proc.returncode
                 finished = True
                 if job.returncode == 0:

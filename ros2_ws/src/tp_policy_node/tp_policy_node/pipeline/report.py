@@ -181,14 +181,16 @@ def _run_rows(job) -> list[dict]:
     return rows
 
 
-def _stage_rows(job) -> list[tuple[str, float, float]]:
+def _stage_rows(job) -> list[tuple[str, float, float, float | None]]:
     out = []
     for marker in sorted(job.store.dir.glob("*.json")) if job.store.dir.is_dir() else []:
         rec = _read_json(marker)
         if rec is None:
             continue
         info = rec.get("info", {})
-        out.append((rec["name"], float(info.get("wall_s", 0.0)), float(info.get("cpu_s", 0.0))))
+        rss = info.get("peak_rss_mb")
+        out.append((rec["name"], float(info.get("wall_s", 0.0)), float(info.get("cpu_s", 0.0)),
+                    float(rss) if rss else None))
     order = ["demos", "dataset"] + [f"train_{m}" for m in job.config.training.methods]
     out.sort(key=lambda r: (order.index(r[0]) if r[0] in order else len(order), r[0]))
     return out
@@ -378,9 +380,17 @@ def write_report(job, command: str | None = None) -> Path:
         add("")
         add("![contact sheet](contact_sheet.png)")
         add("")
-        videos = sorted(p.relative_to(job.out) for r in rows for p in (r["dir"] / "videos").glob("*.mp4"))
+        videos = []
+        for r in rows:
+            for ep in r["eval"].get("episodes", []):
+                if ep.get("video") and Path(ep["video"]).is_file():
+                    rel = Path(ep["video"]).resolve().relative_to(job.out.resolve())
+                    outcome = "success" if ep["success"] else f"failure (phase reached: {ep['phase']})"
+                    videos.append(f"`{rel}` ({r['name']}, episode {ep['index']}, seed {ep['seed']}: {outcome})")
         if videos:
-            add("Videos (both cameras side by side): " + ", ".join(f"`{v}`" for v in videos) + ".")
+            add("Videos (both cameras side by side, simulated time and task phase in the corner):")
+            add("")
+            add("\n".join(f"- {v}" for v in videos))
             add("")
 
     # ------------------------------------------------------------------ timings
@@ -390,12 +400,14 @@ def write_report(job, command: str | None = None) -> Path:
         f"run as one-core jobs, {cfg.cores} side by side. On a machine shared with other work, wall time "
         "exceeds CPU time / cores.")
     add("")
-    add("| stage | wall [s] | CPU [s] |")
-    add("|---|---|---|")
+    add("| stage | wall [s] | CPU [s] | peak memory [MB] |")
+    add("|---|---|---|---|")
     stages = _stage_rows(job)
-    for name, wall, cpu in stages:
-        add(f"| {name} | {wall:.1f} | {cpu:.1f} |")
-    add(f"| **sum** | {sum(s[1] for s in stages):.1f} | {sum(s[2] for s in stages):.1f} |")
+    for name, wall, cpu, rss in stages:
+        add(f"| {name} | {wall:.1f} | {cpu:.1f} | {_fmt(rss, 0)} |")
+    peak = max((s[3] for s in stages if s[3]), default=None)
+    add(f"| **sum** (peak: max) | {sum(s[1] for s in stages):.1f} | {sum(s[2] for s in stages):.1f} | "
+        f"{_fmt(peak, 0)} |")
     timings = _read_json(job.out / "timings.json") or {}
     inv = timings.get("invocations", [])
     if inv:
