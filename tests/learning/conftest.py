@@ -56,6 +56,7 @@ def tiny_config(path, method: str = "temporal", steps: int = 6, **over):
         "data": {"path": str(path), "valid_fraction": 0.25},
         "policy": {
             "method": {"name": method},
+            "network": "unet",
             "unet": {"down_dims": [16, 32], "time_embed_dim": 16, "n_groups": 8},
             "encoder": {"width": 8, "stages": 2, "num_keypoints": 4, "feature_dim": 8, "resize": None,
                         "crop": [12, 12]},

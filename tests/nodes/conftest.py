@@ -22,6 +22,7 @@ def write_tiny_checkpoint(path, spec, method: str = "temporal", seed: int = 0):
     cfg = preset("cpu", method)
     cfg = dataclasses.replace(
         cfg,
+        network="unet",
         unet=UNetConfig(down_dims=(16, 32), kernel_size=5, n_groups=8, time_embed_dim=16),
         encoder=EncoderConfig(width=8, stages=2, num_keypoints=8, feature_dim=16, resize=(32, 32), crop=(28, 28)),
     )

@@ -176,8 +176,8 @@ def priv_ckpt(priv_dataset, tmp_path_factory):
     torch.set_num_threads(1)
     cfg = build_train_config({
         "preset": "cpu", "data": {"path": str(priv_dataset), "valid_fraction": 0.0},
-        "policy": {"method": {"name": "temporal"}, "unet": {"down_dims": [16, 32], "time_embed_dim": 16,
-                                                            "n_groups": 8}},
+        "policy": {"method": {"name": "temporal"}, "network": "unet",
+                   "unet": {"down_dims": [16, 32], "time_embed_dim": 16, "n_groups": 8}},
         "batch_size": 8, "steps": 3, "log_every": 1, "val_every": 3, "val_batches": 1, "ckpt_every": 3,
         "optim": {"lr": 1e-3, "warmup_steps": 1}, "progress": False,
     })

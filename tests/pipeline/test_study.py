@@ -13,6 +13,13 @@ def test_results_of_an_unrun_study_list_every_experiment_including_shared_evalua
     shared = [e for e in study.evals if e["stage"] == "eval_ph_temporal_s0_temporal_nfe10"]
     assert {e["experiment"] for e in shared} >= {"nfe", "demos", "eps"} and all(e["method"] == "temporal"
                                                                                  for e in shared)
+    # The eps sweep's base point is the preset's own eps (0.1), and "beyond" sets the preset's source (time-aligned)
+    # against the velocity-projected one and the paper's history source.
+    eps = {e["eps"]: e["stage"] for e in study.evals if e["experiment"] == "eps"}
+    assert eps[0.1] == "eval_ph_temporal_s0_temporal_nfe10" and eps[1.0] != eps[0.1]
+    variants = {e["variant"] for e in study.evals if e["experiment"] == "beyond"}
+    assert variants == {"aligned source, Euler", "aligned source, Heun", "velocity-projected source, Euler",
+                        "history source, Euler"}
     text = results_markdown(study, "python tools/study.py --out X", tmp_path / "plots", "results/x")
     for title in ("paper Table 1", "Success vs NFE", "inference noise scale", "number of demos",
                   "Training epsilon ablation", "Beyond the paper"):

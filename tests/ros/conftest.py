@@ -108,6 +108,7 @@ def write_tiny_checkpoint(path, spec, seed: int = 0):
     torch.manual_seed(seed)
     cfg = dataclasses.replace(
         preset("cpu"),
+        network="unet",
         unet=UNetConfig(down_dims=(16, 32), kernel_size=5, n_groups=8, time_embed_dim=16),
         encoder=EncoderConfig(width=8, stages=2, num_keypoints=8, feature_dim=16, resize=(32, 32), crop=(28, 28)),
     )

@@ -37,15 +37,15 @@ class DemosConfig:
 class TrainingConfig:
     preset: str = "cpu"
     methods: tuple[str, ...] = ("temporal",)  # the baselines too with tools/demo.py --baselines
-    steps: int = 1500
-    batch_size: int = 64
+    # The cpu preset's FiLM-MLP on the privileged state: ~2400 samples/s on one busy core at batch 256 (measured),
+    # so 3000 steps of 256 (~20 epochs of 40 demos) fit a few minutes on the job's two cores.
+    steps: int = 3000
+    batch_size: int = 256
     seed: int = 0
     time_limit_s: float | None = None  # per run: stop early with a checkpoint (the cosine schedule spans steps)
-    threads: int = 1  # torch threads (and cores of the job scheduler) per training run
+    threads: int = 2  # torch threads (and cores of the job scheduler) per training run
     set: dict[str, Any] = field(default_factory=dict)  # train.py --set KEY=VALUE for every method
-    # Per method: {temporal: {KEY: VALUE}}. TP trains with eps 0.1 here, not the library's 1.0: at this budget
-    # it cuts the one-step-ahead error on held-out demos by 40 % (docs/results.md); the study's eps ablation says more.
-    method_set: dict[str, dict[str, Any]] = field(default_factory=lambda: {"temporal": {"policy.method.eps": 0.1}})
+    method_set: dict[str, dict[str, Any]] = field(default_factory=dict)  # per method: {temporal: {KEY: VALUE}}
 
     def validate(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -120,10 +120,13 @@ class MainJobConfig:
     name: str = "full"
     # The cell spec of demos, dataset, training and evaluation: `cell_sim` (cameras, what the real cell has) or
     # `cell_sim_privileged` (the simulator's true scene state, no cameras; every report says "privileged").
-    spec: str = "cell_sim"
-    # The simulated cell of the demos and of every evaluation (scene region, dynamics, cameras); a YAML names
-    # only what differs, e.g. `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
-    sim: SimCellConfig = field(default_factory=SimCellConfig)
+    # The default is privileged: at this budget the cameras-only policy does not reach the target on any rung
+    # (docs/results.md "Learning at the CPU budget"), so the main job shows the learner on the state the cameras
+    # would have to recover, and says so in every report; `spec: cell_sim` runs the cameras-only policy.
+    spec: str = "cell_sim_privileged"
+    # The simulated cell of the demos and of every evaluation (task, scene region, dynamics, cameras); a YAML names
+    # only what differs, e.g. `sim: {task: lift}` or `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
+    sim: SimCellConfig = field(default_factory=lambda: SimCellConfig(task="place"))
     # The bridge's chunk executor in every evaluation and the demo replay (POLICY gains, clamps, streaming
     # limits); the default is the lab's policy-execution law of the shipped bridge config, e.g. a YAML
     # `executor: {kp: [750, 1000, 400, 200, 10, 10, 2.5]}` evaluates with the teleop follower's stiffness.
@@ -167,9 +170,11 @@ def quick_config() -> MainJobConfig:
     and writes its report, not that the policies succeed."""
     return MainJobConfig(
         name="quick",
+        spec="cell_sim",  # the cameras path end to end (the privileged one has its own quick test)
+        sim=SimCellConfig(),
         demos=DemosConfig(episodes=3),
         replay_episodes=1,
-        training=TrainingConfig(methods=METHODS, steps=30, batch_size=16,
+        training=TrainingConfig(methods=METHODS, steps=30, batch_size=16, threads=1,
                                 set={"val_every": 30, "ckpt_every": 30, "log_every": 5}),
         # backend eager: the CI variant checks the pipeline, not inference speed, and skips the int8 export.
         eval=dataclasses.replace(EvalConfig(latency="cpu", backend="eager"), max_episode_s=4.0,

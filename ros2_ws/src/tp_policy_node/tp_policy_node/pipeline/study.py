@@ -24,22 +24,29 @@ from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.generative import make_method
 from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
 from tp_policy_node.pipeline.graph import StageGraph
+from tp_policy_node.policy.config import preset
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.sim.config import DEFAULT_TASK, SimCellConfig, check_task, with_task
 
 PAPER_PROTOCOL = {"seeds": 3, "episodes": 50, "last_checkpoints": 3}
 
 
+def _preset_method(config: "StudyConfig"):
+    """Temporal Policy's method config in the study's preset (what a run without overrides trains)."""
+    return preset(config.training.preset, "temporal").method
+
+
 @dataclass(frozen=True)
 class StudyConfig:
     name: str = "study"
-    spec: str = "cell_sim"
+    spec: str = "cell_sim_privileged"  # as the main job: `cell_sim` for the cameras-only policies
     task: str = DEFAULT_TASK  # the simulated cell's task of the demos and evaluations (lift, place, hang)
     styles: tuple[str, ...] = ("ph", "mh")
     demos: int = 40
     demo_seed: dict[str, int] = field(default_factory=lambda: {"ph": 0, "mh": 10_000})
+    # The main job's recipe (cpu preset, batch 256), one core per training so that two run side by side.
     training: TrainingConfig = field(default_factory=lambda: TrainingConfig(
-        steps=3000, set={"ckpt_every": 500, "keep_checkpoints": 3, "policy.method.eps": 0.1}))
+        steps=3000, batch_size=256, threads=1, set={"ckpt_every": 500, "keep_checkpoints": 3}))
     seeds: tuple[int, ...] = (0, 1, 2)
     last_checkpoints: int = 3
     episodes: int = 50
@@ -158,23 +165,27 @@ class Study:
                 tr = self._train(name, "ph", "temporal", s0, extra)
                 self._eval("demos", tr, EvalRun("temporal", 10, c.ablation_episodes), style="ph", seed=s0, demos=n)
         if "eps" in exp:
-            base_eps = c.training.overrides("temporal").get("policy.method.eps", 1.0)
+            base_eps = c.training.overrides("temporal").get("policy.method.eps", _preset_method(c).eps)
             for e in c.eps_values:
                 extra = {} if e == base_eps else {"policy.method.eps": e}
                 name = f"ph_temporal_s{s0}" if not extra else f"ph_temporal_s{s0}_eps{e:g}"
                 tr = self._train(name, "ph", "temporal", s0, extra)
                 self._eval("eps", tr, EvalRun("temporal", 10, c.ablation_episodes), style="ph", seed=s0, eps=e)
         if "beyond" in exp:
-            tr = self._train(f"ph_temporal_s{s0}_velproj", "ph", "temporal", s0,
-                             {"policy.method.source": "velocity_projected"})
+            # The velocity-projected source against the run's own (the cpu preset's: time-aligned), and the
+            # paper's history source, each with Euler; Heun on the run's own source.
+            source = c.training.overrides("temporal").get("policy.method.source", _preset_method(c).source)
             base = self._train(f"ph_temporal_s{s0}", "ph", "temporal", s0)
+            variants = [(base, f"{source} source, Euler", None), (base, f"{source} source, Heun", "heun")]
+            for other in ("velocity_projected", "history"):
+                if other != source:
+                    tr = self._train(f"ph_temporal_s{s0}_{other}", "ph", "temporal", s0,
+                                     {"policy.method.source": other})
+                    variants.append((tr, f"{other.replace('_', '-')} source, Euler", None))
             for nfe in c.heun_nfe:
-                self._eval("beyond", tr, EvalRun("temporal", nfe, c.ablation_episodes), style="ph", seed=s0,
-                           variant="velocity-projected source, Euler")
-                self._eval("beyond", base, EvalRun("temporal", nfe, c.ablation_episodes, sampler="heun"),
-                           style="ph", seed=s0, variant="history source, Heun")
-                self._eval("beyond", base, EvalRun("temporal", nfe, c.ablation_episodes), style="ph", seed=s0,
-                           variant="history source, Euler")
+                for tr, label, sampler in variants:
+                    self._eval("beyond", tr, EvalRun("temporal", nfe, c.ablation_episodes, sampler=sampler),
+                               style="ph", seed=s0, variant=label)
 
     def run(self):
         return self.graph.run(("study.yaml", self.config))

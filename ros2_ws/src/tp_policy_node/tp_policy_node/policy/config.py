@@ -1,9 +1,11 @@
 """Policy configuration (frozen dataclasses, YAML via config_io) and the three presets.
 
 Presets (parameter counts printed by tools/train.py and tools/bench_policy.py):
-- `cpu`   : small U-Net (32/64/128, 1.6M) and a narrow ResNet-18-shaped encoder (width 16, 0.7M per camera) on
-            images resized to 48x48 and cropped to 44x44: ~300 samples/s of training on 2 CPU cores, the encoder
-            taking two thirds of it (measured); a 64/128/256 U-Net (5M) costs a third more time per step.
+- `cpu`   : the recipe measured closed loop at the CPU budget (issue 17, docs/results.md "Learning at the CPU
+            budget"): the FiLM-MLP drift network (width 512, 3 blocks, dropout 0.1; `unet` keeps the small
+            32/64/128 U-Net, 1.6M, as the alternative), a 2-layer conditioning encoder (256/256), and for Temporal
+            Policy the time-aligned source with eps 0.1; a narrow ResNet-18-shaped camera encoder (width 16, 0.7M
+            per camera) on images resized to 48x48 and cropped to 44x44.
 - `paper` : the paper's ~17M-parameter U-Net (down_dims 256/512, kernel 5, time embedding 128 -> 16.9M with two
             cameras) with a full-width ResNet-18 per camera at 96x96, crop 84x84.
 - `dp`    : Diffusion Policy's default U-Net (down_dims 512/1024/2048, kernel 5, time embedding 128 -> 255M),
@@ -139,10 +141,17 @@ def preset(name: str, method: str = "temporal") -> PolicyConfig:
     """The named preset for a method."""
     method_cfg = MethodConfig(name=method)  # type: ignore[arg-type]
     if name == "cpu":
+        if method == "temporal":
+            # Measured on `place` (privileged, 40 demos, 20 held-out scenes each): the history source 5-10 %
+            # success, the aligned source 40-50 % (U-Net / FiLM-MLP); eps 1.0 -> 0.1 cut the offline error 40 %.
+            method_cfg = MethodConfig(name=method, eps=0.1, source="aligned")
         return PolicyConfig(
             method=method_cfg,
+            network="film_mlp",
             unet=UNetConfig(down_dims=(32, 64, 128), kernel_size=5, time_embed_dim=64),
-            encoder=EncoderConfig(width=16, stages=4, num_keypoints=32, feature_dim=64, resize=(48, 48), crop=(44, 44)),
+            film_mlp=FiLMMLPConfig(width=512, blocks=3, time_embed_dim=64, dropout=0.1),
+            encoder=EncoderConfig(width=16, stages=4, num_keypoints=32, feature_dim=64, resize=(48, 48), crop=(44, 44),
+                                  cond_hidden=(256, 256)),
         )
     if name == "paper":
         return PolicyConfig(
