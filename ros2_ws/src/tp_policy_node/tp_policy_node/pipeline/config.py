@@ -23,7 +23,7 @@ METHOD_LABELS = {"temporal": "TP", "cfm": "CFM", "ddpm": "DDPM"}
 
 @dataclass(frozen=True)
 class DemosConfig:
-    episodes: int = 40
+    episodes: int = 100  # ~200 MB of bags each (both cameras raw): 20 GB under <out>/demos
     style: Literal["ph", "mh"] = "ph"
     seed: int = 0  # scene seed of the first demo (then +1, ...; failed episodes are skipped)
     workers: int = 2
@@ -37,8 +37,10 @@ class DemosConfig:
 class TrainingConfig:
     preset: str = "cpu"
     methods: tuple[str, ...] = ("temporal",)  # the baselines too with tools/demo.py --baselines
-    # The cpu preset's FiLM-MLP on the privileged state: ~2400 samples/s on one busy core at batch 256 (measured),
-    # so 3000 steps of 256 (~20 epochs of 40 demos) fit a few minutes on the job's two cores.
+    # The cpu preset's FiLM-MLP on the privileged state: ~2000-2400 samples/s on one busy core at batch 256
+    # (measured), so 3000 steps of 256 (~60 epochs of 90 training demos) take a few minutes on two cores. On
+    # `place` (docs/results.md "Learning at the CPU budget"): 40 demos 3000 steps 13/20, 6000 steps 16/20;
+    # 100 demos 3000 steps 18/20: the demos are worth more than the steps.
     steps: int = 3000
     batch_size: int = 256
     seed: int = 0
@@ -133,7 +135,9 @@ class MainJobConfig:
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     demos: DemosConfig = field(default_factory=DemosConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
-    eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0))
+    # backend eager: the cpu preset's FiLM-MLP takes ~10 ms per 10-NFE chunk eagerly (a tenth of the tick), so the
+    # evaluations skip the int8 export and its calibration (tools/export_policy.py measures it on its own).
+    eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0, backend="eager"))
     runs: tuple[EvalRun, ...] = field(default_factory=_default_runs)
     cores: int = 2  # jobs run side by side on this many cores (one core each)
     headline: tuple[str, int] = ("temporal", 10)  # the run the report's target refers to
