@@ -1,16 +1,20 @@
 #!/usr/bin/env python3
-"""The main job on the simulated cell: demos -> bags -> dataset -> TP, CFM, DDPM -> closed-loop evaluation -> report.
+"""The main job on the simulated cell: demos -> bags -> dataset -> Temporal Policy -> closed-loop evaluation -> report.
 
     python tools/demo.py                       # the full main job into runs/demo/ (about 17 min on 2 cores)
+    python tools/demo.py --baselines           # also CFM and DDPM on the same data (about 10 min more)
+    python tools/demo.py --task lift           # another rung of the task ladder (default: place)
     python tools/demo.py --quick --out runs/quick     # CI variant (about 1 min): checks the pipeline, not success
     python tools/demo.py --config my.yaml      # MainJobConfig YAML: only what differs from the full job
     python tools/demo.py --plan                # print the stages that would run, run nothing
 
-Stages (each a tool invocation on one core, two side by side): scripted-teleoperator demos written as ROS 2
-bags (tools/sim_demos.py), conversion to the training dataset (tools/convert_bags.py), training of Temporal
-Policy and the CFM and DDPM baselines on the same data with the CPU preset (tools/train.py), closed-loop
-evaluation of each at several NFE on held-out scenes (tools/evaluate.py), then <out>/report/report.md with
-success vs NFE, transport cost and straightness, latency, loss curves and a contact sheet of camera frames.
+Stages (each a tool invocation, side by side on the job's cores): scripted-teleoperator demos written as ROS 2
+bags (tools/sim_demos.py), conversion to the training dataset (tools/convert_bags.py; by default with the
+privileged observation `cell_sim_privileged`: the simulator's true scene state instead of the cameras, said in
+the report; `spec: cell_sim` for the cameras-only policy), training of Temporal Policy with the CPU preset on
+both cores (tools/train.py), closed-loop evaluation at 1, 2, 4 and 10 NFE on held-out scenes (tools/evaluate.py)
+and the demos replayed as the ceiling, then <out>/report/report.md with success vs NFE, the phase reached,
+transport cost and straightness, latency, the loss curve, a contact sheet and videos of a success and a failure.
 
 Interrupted? Run the same command again: finished stages are skipped, an interrupted training resumes from its
 newest checkpoint, half-written artifacts are never read. Exit status: 0 done, 1 a stage failed, 2 bad config.
@@ -31,7 +35,7 @@ from tp_policy_node.pipeline.report import observation_kind, write_report
 from tp_policy_node.pipeline.stages import PipelineError
 from tp_policy_node.train.config import deep_merge
 from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dict
-from tp_wam_bridge.sim.config import DEFAULT_TASK, TASKS, with_task
+from tp_wam_bridge.sim.config import TASKS, with_task
 
 
 def load_config(args: argparse.Namespace) -> MainJobConfig:
@@ -49,7 +53,7 @@ def main(argv=None) -> int:
     p.add_argument("--config", help="MainJobConfig YAML on top of the full (or --quick) job")
     p.add_argument("--plan", action="store_true", help="print the stages that would run and exit")
     p.add_argument("--task", help=f"task of the ladder: {', '.join(TASKS)} (default: the config's sim.task, "
-                   f"{DEFAULT_TASK}); changing it redoes the stages that depend on it")
+                   f"{MainJobConfig().sim.task}); changing it redoes the stages that depend on it")
     p.add_argument("--baselines", action="store_true",
                    help="also train and evaluate the CFM and DDPM baselines (about 10 more minutes on 2 cores)")
     args = p.parse_args(argv)

@@ -128,3 +128,20 @@ def test_training_threads_set_the_training_jobs_threads_and_cores(tmp_path):
     assert all(j.cores == 1 for n, j in jobs.items() if n.startswith("eval_"))
     with pytest.raises(ConfigError, match="threads"):
         TrainingConfig(threads=0).validate()
+
+
+def test_the_default_main_job_trains_temporal_policy_and_baselines_come_with_the_flag(tmp_path):
+    from tp_policy_node.pipeline.config import baseline_runs, with_baselines
+    from tp_policy_node.pipeline.main_job import MainJob
+
+    cfg = MainJobConfig()
+    assert cfg.training.methods == ("temporal",) and {r.method for r in cfg.runs} == {"temporal"}
+    assert {r.nfe for r in cfg.runs} == {1, 2, 4, 10} and cfg.spec == "cell_sim_privileged"
+    headline = next(r for r in cfg.runs if r.nfe == 10)
+    assert headline.episodes >= 30 and headline.outcome_videos
+    both = with_baselines(cfg)
+    assert both.training.methods == ("temporal", "cfm", "ddpm")
+    assert [r.name for r in both.runs] == [r.name for r in cfg.runs] + [r.name for r in baseline_runs()]
+    assert with_baselines(both) == both  # adding them twice changes nothing
+    plan = [j.name for j in MainJob(both, tmp_path / "out", echo=lambda _m: None).plan()]
+    assert {"train_temporal", "train_cfm", "train_ddpm", "eval_ddpm_nfe100_ddpm"} <= set(plan)

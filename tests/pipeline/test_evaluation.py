@@ -160,3 +160,16 @@ def test_replay_refuses_a_dataset_without_traceable_scenes(quick_run, tmp_path, 
         replay_demos(moved, EvalConfig(episodes=1))
     proc = tool("evaluate.py", "--replay-demos", str(moved), "--episodes", "1")
     assert proc.returncode == 2 and "no demo can be replayed" in proc.stderr
+
+
+def test_outcome_videos_keep_the_first_failure_and_delete_the_rest(tp_ckpt, policy, sim_spec, tmp_path):
+    """Every episode is recorded; what stays is the first success's and the first failure's video (here the
+    quick checkpoint fails both 1-second episodes: one video stays, episode 0's)."""
+    config = EvalConfig(episodes=2, max_episode_s=1.0, latency="fixed", fixed_latency_s=0.05, transport_every=0,
+                        outcome_videos=True, video_fps=5.0, contact_sheet_episode=None)
+    report = evaluate(tp_ckpt, config, sim_spec, out_dir=tmp_path / "ev", policy=policy)
+    episodes = report["episodes"]
+    assert [e["success"] for e in episodes] == [False, False]
+    assert episodes[0]["video"] and Path(episodes[0]["video"]).stat().st_size > 1000
+    assert episodes[1]["video"] is None
+    assert sorted(p.name for p in (tmp_path / "ev" / "videos").iterdir()) == [Path(episodes[0]["video"]).name]
