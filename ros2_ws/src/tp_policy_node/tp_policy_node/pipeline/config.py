@@ -144,7 +144,7 @@ class MainJobConfig:
     # The demos themselves replayed as chunks through the bridge on their own scenes (0: skip): the success a
     # perfect imitator would have, which the report sets beside the policies' (evaluation/demo_replay.py).
     replay_episodes: int = 10
-    target_success: float = 0.8
+    target_success: float = 0.9  # issue 17: TP at 10 NFE >= 90 % over >= 30 held-out episodes
 
     def validate(self) -> None:
         if self.cores < 1:
