@@ -399,7 +399,8 @@ def write_report(job, command: str | None = None) -> Path:
     add("Wall time, CPU time (user + system of the stage's processes) and peak memory (the largest resident set "
         f"of the stage's process tree) as measured when each stage ran; stages run side by side on {cfg.cores} "
         f"cores (a training on {min(cfg.training.threads, cfg.cores)}, the demos on "
-        f"{min(cfg.demos.workers, cfg.cores)}, every other stage on one). On a machine shared with other work, wall time exceeds CPU time / cores.")
+        f"{min(cfg.demos.workers, cfg.cores)}, every other stage on one). On a machine shared with other work, "
+        "wall time exceeds CPU time / cores.")
     add("")
     add("| stage | wall [s] | CPU [s] | peak memory [MB] |")
     add("|---|---|---|---|")
