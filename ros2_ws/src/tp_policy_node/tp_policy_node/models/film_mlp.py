@@ -6,12 +6,13 @@ where the U-Net builds that view through three levels of kernel-5 convolutions. 
 step on a state-only benchmark; this file is that test-bed, built into the library so both are compared on the
 same data, windows, steps and batch, and selectable as `policy.network: film_mlp`.
 
-Same interface as ConditionalUnet1D (`time_film`, `obs_film`, `combine_film`, `forward_with_film`,
-`film_blocks`), so the policy's hoisted inference (observation FiLM once per step, time FiLM cached per grid
-point) and the ONNX export run it unchanged:
+Same interface as ConditionalUnet1D (`time_film`, `obs_film`, `combine_film` from models/film.py,
+`forward_with_film`, `film_blocks`), so the policy's hoisted inference (observation FiLM once per step, time FiLM
+cached per grid point) and the ONNX export run it unchanged:
     h = Linear([x_lam; x0] flattened)
     per block: h = h + W2 Dropout(Mish((1 + scale) * W1 Mish(LayerNorm(h)) + bias)),  (scale, bias) = FiLM(lam, c)
     out = Linear(Mish(LayerNorm(h))) reshaped to (H, D)
+
 FiLM uses (1 + scale), not the U-Net's raw scale: a residual MLP should start as the identity on its
 features, not with every block's scale near 0.
 """
@@ -23,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tp_policy_node.models.embeddings import SinusoidalTimeEmbedding
+from tp_policy_node.models.film import FiLMTerms
 
 
 class FiLMResidualBlock(nn.Module):
@@ -45,7 +47,7 @@ class FiLMResidualBlock(nn.Module):
         return h + self.fc2(out)
 
 
-class FiLMMLP(nn.Module):
+class FiLMMLP(FiLMTerms, nn.Module):
     """b_theta(x, x0, lambda, c): (B, T, sample_dim) sample [+ (B, T, source_dim) source] -> (B, T, sample_dim)."""
 
     def __init__(
@@ -78,25 +80,6 @@ class FiLMMLP(nn.Module):
     # ------------------------------------------------------------------ FiLM terms (as ConditionalUnet1D)
     def film_blocks(self) -> list[FiLMResidualBlock]:
         return list(self.blocks)
-
-    def time_film(self, lam: torch.Tensor) -> list[torch.Tensor]:
-        t = F.mish(self.time_encoder(lam))
-        return [b.film_time(t) for b in self.blocks]
-
-    def obs_film(self, obs: torch.Tensor | None) -> list[torch.Tensor] | None:
-        if self.obs_dim == 0:
-            return None
-        if obs is None or obs.shape[-1] != self.obs_dim:
-            got = None if obs is None else tuple(obs.shape)
-            raise ValueError(f"film_mlp expects an observation vector of {self.obs_dim} features, got {got}")
-        c = F.mish(obs)
-        return [b.film_obs(c) for b in self.blocks]
-
-    @staticmethod
-    def combine_film(time_terms: list[torch.Tensor], obs_terms: list[torch.Tensor] | None) -> list[torch.Tensor]:
-        if obs_terms is None:
-            return time_terms
-        return [t + o for t, o in zip(time_terms, obs_terms)]
 
     # ------------------------------------------------------------------ body
     def forward_with_film(

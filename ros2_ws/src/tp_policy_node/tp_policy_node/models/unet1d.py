@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tp_policy_node.models.embeddings import SinusoidalTimeEmbedding
+from tp_policy_node.models.film import FiLMTerms
 
 
 class Conv1dBlock(nn.Module):
@@ -56,7 +57,7 @@ class ConditionalResidualBlock1D(nn.Module):
         return out + self.residual(x)
 
 
-class ConditionalUnet1D(nn.Module):
+class ConditionalUnet1D(FiLMTerms, nn.Module):
     """b_theta(x, x0, lambda, c): (B, T, sample_dim) sample [+ (B, T, source_dim) source] -> (B, T, sample_dim)."""
 
     def __init__(
@@ -113,27 +114,6 @@ class ConditionalUnet1D(nn.Module):
         blocks += list(self.mid)
         blocks += [b for level in self.up for b in level[:2]]
         return blocks
-
-    def time_film(self, lam: torch.Tensor) -> list[torch.Tensor]:
-        """The lambda-dependent FiLM part of every block: lam (B,) -> [(B, 2C)] (includes the biases)."""
-        t = F.mish(self.time_encoder(lam))
-        return [b.film_time(t) for b in self.film_blocks()]
-
-    def obs_film(self, obs: torch.Tensor | None) -> list[torch.Tensor] | None:
-        """The observation-dependent FiLM part of every block: obs (B, obs_dim) -> [(B, 2C)]; run once per step."""
-        if self.obs_dim == 0:
-            return None
-        if obs is None or obs.shape[-1] != self.obs_dim:
-            got = None if obs is None else tuple(obs.shape)
-            raise ValueError(f"U-Net expects an observation vector of {self.obs_dim} features, got {got}")
-        c = F.mish(obs)
-        return [b.film_obs(c) for b in self.film_blocks()]
-
-    @staticmethod
-    def combine_film(time_terms: list[torch.Tensor], obs_terms: list[torch.Tensor] | None) -> list[torch.Tensor]:
-        if obs_terms is None:
-            return time_terms
-        return [t + o for t, o in zip(time_terms, obs_terms)]
 
     # ------------------------------------------------------------------ body
     def forward_with_film(
