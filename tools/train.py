@@ -96,7 +96,8 @@ def main(argv=None) -> int:
         if ctx.is_main:
             counts = trainer.param_counts
             print(
-                f"{config.policy.method.name} / preset {config.preset}: parameters U-Net {counts['unet'] / 1e6:.2f}M, "
+                f"{config.policy.method.name} / preset {config.preset}: parameters {config.policy.network} "
+                f"{counts['unet'] / 1e6:.2f}M, "
                 f"encoder {counts['encoder'] / 1e6:.2f}M, total {counts['total'] / 1e6:.2f}M; "
                 f"{len(trainer.train_set)} training windows from {len(trainer.train_names)} demos, "
                 f"{len(trainer.valid_names)} validation demos"

@@ -1,8 +1,8 @@
-"""The policy network: observation encoder + U-Net + generative method, for training and sampling.
+"""The policy network: observation encoder + drift network (U-Net or FiLM-MLP) + generative method.
 
 `forward(batch, noise)` is the training loss (so DDP can wrap the module); `encode` runs the observation encoder
 once; `make_field` returns the network as a Field (x, lam) -> output with the observation's FiLM terms computed
-once, the lambda-dependent FiLM terms cached per grid point and only the convolutional body run per NFE;
+once, the lambda-dependent FiLM terms cached per grid point and only the network's body run per NFE;
 `sample` composes them. `plain_field` is the eager reference path (full forward per NFE) for benchmarks/tests.
 """
 
