@@ -154,3 +154,31 @@ def test_normalizer_keeps_the_data_range_and_the_policy_clamps_to_it():
     np.testing.assert_allclose(clamp_to_range(chunk, Normalizer.from_dict(old), 0.05), chunk)
     with pytest.raises(ValueError, match="low/high"):
         Normalizer(norm.mean, norm.spread, low=norm.high + 1, high=norm.low)
+
+
+def test_discrete_dimensions_keep_their_levels_and_chunks_snap_onto_them():
+    from tp_policy_node.policy.processing import chunk_positions, snap_to_levels
+
+    rng = np.random.default_rng(2)
+    n = 300
+    joints = rng.uniform(-1.0, 1.0, n)  # continuous: no levels
+    grasp = rng.choice([-1.5, 0.0, 1.2], n)  # the hand's button: open / stop / close
+    spread = np.zeros(n)  # never used: one level
+    norm = Normalizer.fit(np.stack([joints, grasp, spread], axis=1), names=["j1", "grasp", "spread"])
+    assert norm.levels == (None, (-1.5, 0.0, 1.2), (0.0,))
+    again = Normalizer.from_dict(norm.to_dict())
+    assert again.levels == norm.levels
+    chunk = np.array([[0.3, 0.4, 0.2], [0.31, 0.7, -0.1], [-0.2, -1.0, 0.0], [0.0, 5.0, 0.0]])
+    snapped = snap_to_levels(chunk, norm)
+    np.testing.assert_array_equal(snapped[:, 0], chunk[:, 0])  # the joint is left alone
+    np.testing.assert_array_equal(snapped[:, 1], [0.0, 1.2, -1.5, 1.2])  # nearest level (0.4 -> 0, 0.7 -> 1.2)
+    np.testing.assert_array_equal(snapped[:, 2], 0.0)
+    through = chunk_positions(torch.from_numpy(norm.normalize(chunk)), norm, None, snap=True)
+    np.testing.assert_allclose(through, snapped, atol=1e-12)
+    np.testing.assert_allclose(chunk_positions(torch.from_numpy(norm.normalize(chunk)), norm, None), chunk,
+                               atol=1e-12)  # snap off
+    # A record written before the levels were kept loads, and nothing is snapped.
+    old = {k: v for k, v in norm.to_dict().items() if k != "levels"}
+    np.testing.assert_array_equal(snap_to_levels(chunk, Normalizer.from_dict(old)), chunk)
+    with pytest.raises(ValueError, match="levels"):
+        Normalizer(norm.mean, norm.spread, levels=[None, None])

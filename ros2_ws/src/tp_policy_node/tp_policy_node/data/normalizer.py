@@ -5,12 +5,17 @@ State and action share one representation, so x0 and x1 share ONE normalizer fit
 dimension (a gripper that rarely moves) would otherwise blow up to huge normalized values and make the temporal
 coupling look worse than pure noise. The same class (fitted separately) normalizes low-dim conditioning.
 It also keeps each dimension's data range (`low`, `high`): the policy clamps its chunks to the demos' range
-(policy/processing.py `clamp_to_range`), as Diffusion Policy clips its actions to the normalized data range.
+(policy/processing.py `clamp_to_range`), as Diffusion Policy clips its actions to the normalized data range,
+and, for a dimension that takes only a few distinct values in the data (the hand's velocity command: open, stop,
+close), those values (`levels`): the policy snaps its chunks onto them (`snap_to_levels`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+# A dimension with at most this many distinct values in the fitted data is discrete (its values kept as levels).
+MAX_LEVELS = 4
 
 import numpy as np
 import torch
@@ -31,7 +36,7 @@ class NormalizerConfig:
 class Normalizer:
     """x_norm = (x - mean) / spread per dimension; works on numpy arrays and torch tensors (last axis = D)."""
 
-    def __init__(self, mean, spread, names=None, low=None, high=None):
+    def __init__(self, mean, spread, names=None, low=None, high=None, levels=None):
         self.mean = np.asarray(mean, dtype=np.float64).reshape(-1)
         self.spread = np.asarray(spread, dtype=np.float64).reshape(-1)
         if self.mean.shape != self.spread.shape:
@@ -49,6 +54,12 @@ class Normalizer:
         self.names = tuple(names) if names is not None else tuple(str(i) for i in range(self.dim))
         if len(self.names) != self.dim:
             raise ValueError(f"normalizer has {self.dim} dims but {len(self.names)} names")
+        # Per dimension the sorted distinct values of a discrete dimension, else None; None for records without.
+        self.levels = None if levels is None else tuple(
+            None if v is None else tuple(float(x) for x in v) for v in levels)
+        if self.levels is not None and (len(self.levels) != self.dim or any(
+                v is not None and (not v or not all(np.isfinite(v))) for v in self.levels)):
+            raise ValueError(f"normalizer levels must name {self.dim} dimensions, each null or finite values")
 
     @property
     def dim(self) -> int:
@@ -70,7 +81,11 @@ class Normalizer:
         std = data.std(axis=0)
         span = data.max(axis=0) - data.min(axis=0)
         spread = np.maximum(np.maximum(std, config.range_fraction * span), config.min_spread)
-        return cls(data.mean(axis=0), spread, names, data.min(axis=0), data.max(axis=0))
+        levels = []
+        for column in data.T:
+            distinct = np.unique(column)
+            levels.append(distinct.tolist() if distinct.size <= MAX_LEVELS else None)
+        return cls(data.mean(axis=0), spread, names, data.min(axis=0), data.max(axis=0), levels)
 
     def _check(self, x) -> None:
         if x.shape[-1] != self.dim:
@@ -95,12 +110,15 @@ class Normalizer:
         out = {"names": list(self.names), "mean": self.mean.tolist(), "spread": self.spread.tolist()}
         if self.low is not None:
             out |= {"low": self.low.tolist(), "high": self.high.tolist()}
+        if self.levels is not None:
+            out["levels"] = [None if v is None else list(v) for v in self.levels]
         return out
 
     @classmethod
     def from_dict(cls, data: dict) -> "Normalizer":
         try:
-            return cls(data["mean"], data["spread"], data.get("names"), data.get("low"), data.get("high"))
+            return cls(data["mean"], data["spread"], data.get("names"), data.get("low"), data.get("high"),
+                       data.get("levels"))
         except KeyError as exc:
             raise ValueError(f"normalizer record lacks {exc.args[0]!r}") from None
 

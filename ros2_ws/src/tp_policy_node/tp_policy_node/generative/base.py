@@ -17,8 +17,9 @@ from dataclasses import dataclass
 
 import torch
 
-# field(x, lam) -> the network's output at sample x (B, H, D) and scalar time lam in [0, 1].
-Field = Callable[[torch.Tensor, float], torch.Tensor]
+# field(x, lam) -> the network's output at sample x (B, H, D) and scalar time lam in [0, 1]. A network trained for
+# jumps (Temporal Policy's shortcut option) also takes `step`, the jump size d (0.0: the instantaneous drift).
+Field = Callable[..., torch.Tensor]
 
 
 @dataclass
@@ -28,6 +29,11 @@ class TrainingExample:
     sample: torch.Tensor  # (B, H, D) the network's generated-sample input
     time: torch.Tensor  # (B,) in [0, 1]
     target: torch.Tensor  # (B, H, D) regression target
+    # Shortcut training only (generative/temporal.py): the jump size d asked of each row (0: the drift), which
+    # rows take the self-consistency target instead of `target`, and which of those bootstrap from the drift.
+    step: torch.Tensor | None = None  # (B,)
+    bootstrap: torch.Tensor | None = None  # (B,) bool
+    finest: torch.Tensor | None = None  # (B,) bool
 
 
 @dataclass

@@ -12,6 +12,15 @@ The samplers use only the last form: it never divides by (1 - lam) (so lam = 1 i
 and takes the limit along the path at lam = 0 (b, NOT b / 2: method.md explains why b / 2 is a bug).
 Sampling is Alg. 2 on the grid lam_k = k / N, k = 0..N: Euler for g = 0, Euler-Maruyama for g > 0 returning
 the last mean (no noise on the final step), Heun as a second-order ODE option (beyond the paper).
+
+Beyond the paper, shortcut training (Frans et al., "One Step Diffusion via Shortcut Models", 2024) for few NFE:
+- `ode_velocity`         the probability-flow ODE's velocity (Eq. 6, g = 0) for per-row lam, b at lam = 0
+- `shortcut_target`      u(x, lam, d) = (u(x, lam, d/2) + u(x', lam + d/2, d/2)) / 2, x' = x + d/2 u(x, lam, d/2)
+The source x0 is a point given the observation, so one Euler step of the drift from it returns the network's
+conditional mean of x1 - x0, a blend wherever the demos' futures differ (when the hand closes, when a pause
+ends); the multi-step ODE instead follows one of them. A network that also takes the jump size d learns, by the
+self-consistency above, to jump as the ODE's own steps would, and the ODE sampler then spends N = 1, 2, 4, ..
+NFE (d = 1/N, any trained size) on jumps of d instead of Euler steps of the drift.
 """
 
 from __future__ import annotations
@@ -75,6 +84,41 @@ def modified_drift_scaled(b: torch.Tensor, x: torch.Tensor, x0: torch.Tensor, la
     return b + ((s * s - 1.0) * (1.0 - lam) / (2.0 * lam)) * (lam * b - (x - x0))
 
 
+def ode_velocity(b: torch.Tensor, x: torch.Tensor, x0: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """The probability-flow ODE's velocity, Eq. 6 with g = 0 (`modified_drift_scaled` with s = 0), for a
+    per-row lam (B,): b - (1 - lam) / (2 lam) (lam b - (x - x0)), and b where lam = 0."""
+    lam_b = _bcast(lam, x)
+    corrected = b - (1 - lam_b) / (2 * lam_b.clamp_min(1e-12)) * (lam_b * b - (x - x0))
+    return torch.where(lam_b > 0, corrected, b)
+
+
+def shortcut_target(
+    field, x: torch.Tensor, x0: torch.Tensor, lam: torch.Tensor, step: torch.Tensor, finest: torch.Tensor
+) -> torch.Tensor:
+    """Shortcut models' self-consistency target for a jump of size d = `step` from (x, lam), rows (B,):
+    u(x, lam, d) = (u(x, lam, d/2) + u(x', lam + d/2, d/2)) / 2 with x' = x + d/2 u(x, lam, d/2).
+
+    `field(x, lam, step)` takes per-row tensors. Where `finest` is set the half jumps are the probability-flow
+    ODE's own Euler steps (the drift, step 0, through `ode_velocity`): the anchor every coarser jump builds on.
+    """
+    half = step / 2
+    half_in = torch.where(finest, torch.zeros_like(half), half)
+    finest_b = finest.reshape(finest.shape + (1,) * (x.ndim - 1))
+
+    def velocity(xx: torch.Tensor, ll: torch.Tensor) -> torch.Tensor:
+        out = field(xx, ll, half_in)
+        return torch.where(finest_b, ode_velocity(out, xx, x0, ll), out)
+
+    v_first = velocity(x, lam)
+    v_second = velocity(x + _bcast(half, x) * v_first, lam + half)
+    return 0.5 * (v_first + v_second)
+
+
+def shortcut_step_sizes(levels: int) -> list[float]:
+    """The jump sizes shortcut training teaches: d = 1, 1/2, ..., 2^-(levels - 1)."""
+    return [2.0**-k for k in range(levels)]
+
+
 def velocity_projected_source(history: torch.Tensor, shift_steps: int) -> torch.Tensor:
     """Beyond the paper (its future work): shift the history window forward by `shift_steps` at the current
     velocity (last difference), so the flow starts closer to x1. history: (B, H, D)."""
@@ -106,17 +150,45 @@ class TemporalInterpolant(GenerativeMethod):
     default_sampler = "ode"
     default_nfe = 10
 
-    def __init__(self, eps: float = 1.0, source: str = "history", shift_steps: int = 0):
+    def __init__(
+        self,
+        eps: float = 1.0,
+        source: str = "history",
+        shift_steps: int = 0,
+        shortcut_levels: int = 0,
+        shortcut_fraction: float = 0.25,
+    ):
         if not eps >= 0 or not math.isfinite(eps):
             raise ValueError(f"temporal: eps must be a finite number >= 0, got {eps}")
         if source not in SOURCES:
             raise ValueError(f"temporal: unknown source {source!r} (choose from {', '.join(SOURCES)})")
+        if isinstance(shortcut_levels, bool) or not isinstance(shortcut_levels, int) or not 0 <= shortcut_levels <= 8:
+            raise ValueError(f"temporal: shortcut_levels must be an integer in 0..8, got {shortcut_levels!r}")
+        if shortcut_levels and not 0.0 < shortcut_fraction < 1.0:
+            raise ValueError(f"temporal: shortcut_fraction must lie in (0, 1), got {shortcut_fraction}")
         self.eps = float(eps)
         self.source_kind = source
         self.shift_steps = int(shift_steps)
+        self.shortcut_levels = shortcut_levels
+        self.shortcut_fraction = float(shortcut_fraction)
+
+    @property
+    def jumps(self) -> bool:
+        """True when the network takes a jump size (shortcut training)."""
+        return self.shortcut_levels > 0
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "eps": self.eps, "source": self.source_kind, "shift_steps": self.shift_steps}
+        out = {"name": self.name, "eps": self.eps, "source": self.source_kind, "shift_steps": self.shift_steps}
+        if self.jumps:
+            out.update(shortcut_levels=self.shortcut_levels, shortcut_fraction=self.shortcut_fraction)
+        return out
+
+    def jump_size(self, nfe: int) -> float | None:
+        """The trained jump size d = 1 / nfe the ODE sampler takes at this NFE, or None (Euler on the drift)."""
+        if not self.jumps:
+            return None
+        d = 1.0 / nfe
+        return d if d in shortcut_step_sizes(self.shortcut_levels) else None
 
     def source(self, history: torch.Tensor) -> torch.Tensor:
         """The generative source x0 made from the normalized state history (B, H, D)."""
@@ -128,13 +200,40 @@ class TemporalInterpolant(GenerativeMethod):
 
     # ------------------------------------------------------------------ training
     def draw_training_noise(self, batch: int, shape: tuple[int, int], generator: torch.Generator) -> dict:
-        return {"lam": torch.rand(batch, generator=generator), "z": torch.randn((batch, *shape), generator=generator)}
+        noise = {"lam": torch.rand(batch, generator=generator), "z": torch.randn((batch, *shape), generator=generator)}
+        if self.jumps:
+            noise["level"] = torch.randint(0, self.shortcut_levels, (batch,), generator=generator)
+            noise["bootstrap"] = torch.rand(batch, generator=generator) < self.shortcut_fraction
+        return noise
 
     def training_example(self, x0: torch.Tensor, x1: torch.Tensor, noise: dict) -> TrainingExample:
+        """Eq. 1 and Eq. 3 for every row. With shortcut training a `shortcut_fraction` of the rows instead asks
+        for a jump of d = 2^-level from a time on that jump's grid (lam = floor(lam / d) d: d = 1 starts at the
+        source); the model replaces their target by `shortcut_target` (it needs the network)."""
         lam = noise["lam"].to(x0)
         z = noise["z"].to(x0)
+        if not self.jumps:
+            return TrainingExample(
+                sample=interpolant(x0, x1, lam, z, self.eps), time=lam, target=drift_target(x0, x1, lam, z, self.eps)
+            )
+        level = noise["level"].to(x0.device)
+        bootstrap = noise["bootstrap"].to(x0.device)
+        d = torch.pow(2.0, -level.to(x0.dtype))
+        lam = torch.where(bootstrap, torch.floor(lam / d) * d, lam)
         return TrainingExample(
-            sample=interpolant(x0, x1, lam, z, self.eps), time=lam, target=drift_target(x0, x1, lam, z, self.eps)
+            sample=interpolant(x0, x1, lam, z, self.eps),
+            time=lam,
+            target=drift_target(x0, x1, lam, z, self.eps),
+            step=torch.where(bootstrap, d, torch.zeros_like(d)),
+            bootstrap=bootstrap,
+            finest=level == self.shortcut_levels - 1,
+        )
+
+    def bootstrap_target(self, field, example: TrainingExample, x0: torch.Tensor) -> torch.Tensor:
+        """The self-consistency target of the example's bootstrap rows (`shortcut_target`)."""
+        rows = example.bootstrap
+        return shortcut_target(
+            field, example.sample[rows], x0[rows], example.time[rows], example.step[rows], example.finest[rows]
         )
 
     # ------------------------------------------------------------------ inference
@@ -162,6 +261,13 @@ class TemporalInterpolant(GenerativeMethod):
             raise ValueError(f"temporal: noise_scale must be a finite number >= 0, got {noise_scale}")
         x = x0.clone()
         traj = [x] if return_trajectory else None
+        jump = self.jump_size(nfe) if sampler == "ode" else None
+        if jump is not None:
+            for k in range(nfe):
+                x = x + jump * field(x, k * jump, step=jump)
+                if traj is not None:
+                    traj.append(x)
+            return SampleResult(sample=x, trajectory=traj, nfe=nfe, sampler=sampler)
         if sampler == "heun":
             heun_steps, euler_tail = divmod(nfe, 2)
             steps = heun_steps + euler_tail

@@ -13,7 +13,8 @@ cached per grid point) and the ONNX export run it unchanged:
     per block: h = h + W2 Dropout(Mish((1 + scale) * W1 Mish(LayerNorm(h)) + bias)),  (scale, bias) = FiLM(lam, c)
     out = Linear(Mish(LayerNorm(h))) reshaped to (H, D)
 
-FiLM uses (1 + scale), not the U-Net's raw scale: a residual MLP should start as the identity on its
+With `step_embedding` (Temporal Policy's shortcut training) the time terms also embed the jump size d
+(models/film.py). FiLM uses (1 + scale), not the U-Net's raw scale: a residual MLP should start as the identity on its
 features, not with every block's scale near 0.
 """
 
@@ -23,8 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tp_policy_node.models.embeddings import SinusoidalTimeEmbedding
-from tp_policy_node.models.film import FiLMTerms
+from tp_policy_node.models.film import FiLMTerms, make_step_encoder, make_time_encoder
 
 
 class FiLMResidualBlock(nn.Module):
@@ -61,17 +61,14 @@ class FiLMMLP(FiLMTerms, nn.Module):
         time_embed_dim: int = 64,
         time_scale: float = 1000.0,
         dropout: float = 0.0,
+        step_embedding: bool = False,
     ):
         super().__init__()
         if blocks < 1 or width < 1:
             raise ValueError(f"film_mlp needs blocks >= 1 and width >= 1, got {blocks}, {width}")
         self.horizon, self.sample_dim, self.source_dim, self.obs_dim = horizon, sample_dim, source_dim, obs_dim
-        self.time_encoder = nn.Sequential(
-            SinusoidalTimeEmbedding(time_embed_dim, time_scale),
-            nn.Linear(time_embed_dim, 4 * time_embed_dim),
-            nn.Mish(),
-            nn.Linear(4 * time_embed_dim, time_embed_dim),
-        )
+        self.time_encoder = make_time_encoder(time_embed_dim, time_scale)
+        self.step_encoder = make_step_encoder(time_embed_dim, time_scale, step_embedding)
         self.inp = nn.Linear(horizon * (sample_dim + source_dim), width)
         self.blocks = nn.ModuleList(FiLMResidualBlock(width, time_embed_dim, obs_dim, dropout) for _ in range(blocks))
         self.out_norm = nn.LayerNorm(width)
@@ -97,7 +94,8 @@ class FiLMMLP(FiLMTerms, nn.Module):
             h = block(h, terms.expand(b, -1))
         return self.out(F.mish(self.out_norm(h))).reshape(b, self.horizon, self.sample_dim)
 
-    def forward(self, sample, lam, source=None, obs=None):
+    def forward(self, sample, lam, source=None, obs=None, step=None):
         if lam.ndim == 0:
             lam = lam.expand(sample.shape[0])
-        return self.forward_with_film(sample, source, self.combine_film(self.time_film(lam), self.obs_film(obs)))
+        film = self.combine_film(self.time_film(lam, step), self.obs_film(obs))
+        return self.forward_with_film(sample, source, film)

@@ -5,7 +5,8 @@ predicted from the conditioning vector), down/up-sampling by 2, skip connections
 Policy's file, all needed by Temporal Policy:
 - `source_dim` extra input channels carry x0 (the state history), concatenated with the generated sample along
   the feature axis (method.md); the output has only the sample's `sample_dim` channels.
-- The time input is a continuous lambda in [0, 1], embedded by `SinusoidalTimeEmbedding` (scaled by 1000).
+- The time input is a continuous lambda in [0, 1], embedded by `SinusoidalTimeEmbedding` (scaled by 1000);
+  with `step_embedding` (shortcut training) the jump size d is embedded the same way and added (models/film.py).
 - FiLM is linear after a Mish that acts elementwise, so every block's FiLM terms split exactly into a time part
   and an observation part: Linear(Mish([t; c])) = W_t Mish(t) + W_c Mish(c) + bias. `obs_film` computes the
   observation part once per policy step and `time_film` the time part (constant for a fixed lambda grid, so
@@ -20,8 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tp_policy_node.models.embeddings import SinusoidalTimeEmbedding
-from tp_policy_node.models.film import FiLMTerms
+from tp_policy_node.models.film import FiLMTerms, make_step_encoder, make_time_encoder
 
 
 class Conv1dBlock(nn.Module):
@@ -70,6 +70,7 @@ class ConditionalUnet1D(FiLMTerms, nn.Module):
         kernel_size: int = 5,
         n_groups: int = 8,
         time_scale: float = 1000.0,
+        step_embedding: bool = False,
     ):
         super().__init__()
         if not down_dims:
@@ -79,12 +80,8 @@ class ConditionalUnet1D(FiLMTerms, nn.Module):
                 raise ValueError(f"down_dims {tuple(down_dims)} must be multiples of n_groups = {n_groups}")
         self.sample_dim, self.source_dim, self.obs_dim = sample_dim, source_dim, obs_dim
         self.num_levels = len(down_dims)
-        self.time_encoder = nn.Sequential(
-            SinusoidalTimeEmbedding(time_embed_dim, time_scale),
-            nn.Linear(time_embed_dim, 4 * time_embed_dim),
-            nn.Mish(),
-            nn.Linear(4 * time_embed_dim, time_embed_dim),
-        )
+        self.time_encoder = make_time_encoder(time_embed_dim, time_scale)
+        self.step_encoder = make_step_encoder(time_embed_dim, time_scale, step_embedding)
 
         def block(i: int, o: int) -> ConditionalResidualBlock1D:
             return ConditionalResidualBlock1D(i, o, time_embed_dim, obs_dim, kernel_size, n_groups)
@@ -151,8 +148,9 @@ class ConditionalUnet1D(FiLMTerms, nn.Module):
         lam: torch.Tensor,
         source: torch.Tensor | None = None,
         obs: torch.Tensor | None = None,
+        step: torch.Tensor | None = None,
     ) -> torch.Tensor:
         if lam.ndim == 0:
             lam = lam.expand(sample.shape[0])
-        film = self.combine_film(self.time_film(lam), self.obs_film(obs))
+        film = self.combine_film(self.time_film(lam, step), self.obs_film(obs))
         return self.forward_with_film(sample, source, film)

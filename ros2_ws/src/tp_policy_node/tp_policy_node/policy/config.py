@@ -34,10 +34,20 @@ class MethodConfig:
     # value lies within +-5. Unclipped, the first step's x1 = (x - sqrt(1 - abar) eps) / sqrt(abar) divides the
     # noise predictor's error by sqrt(abar_99) ~ 1e-3: samples of a 1500-step model reached +-600 (measured).
     ddpm_clip_sample: float | None = 5.0
+    # Temporal Policy only, beyond the paper: shortcut training (generative/temporal.py) teaches the network jumps
+    # of d = 1, 1/2, .., 2^-(levels - 1) by self-consistency on `shortcut_fraction` of each batch, and the ODE
+    # sampler takes them at NFE = 1, 2, .., 2^(levels - 1). 0 = off (the paper's plain drift).
+    shortcut_levels: int = 0
+    shortcut_fraction: float = 0.25
 
     def validate(self) -> None:
         if self.eps < 0:
             raise ConfigError("eps", f"must be >= 0, got {self.eps}")
+        if isinstance(self.shortcut_levels, bool) or not isinstance(self.shortcut_levels, int) \
+                or not 0 <= self.shortcut_levels <= 8:
+            raise ConfigError("shortcut_levels", f"must be an integer in 0..8, got {self.shortcut_levels!r}")
+        if not 0.0 < self.shortcut_fraction < 1.0:
+            raise ConfigError("shortcut_fraction", f"must lie in (0, 1), got {self.shortcut_fraction}")
         if self.ddpm_train_steps < 1:
             raise ConfigError("ddpm_train_steps", f"must be >= 1, got {self.ddpm_train_steps}")
 
@@ -105,6 +115,11 @@ class InferenceConfig:
     # Chunks are clamped to the training states' range widened by this fraction of it per dimension (None: off);
     # see policy/processing.py clamp_to_range. Checkpoints without a stored range are not clamped.
     clamp_margin: float | None = 0.05
+    # Chunk values of a discrete dimension (the hand's open / stop / close command) are moved to the nearest value
+    # the demos used (policy/processing.py snap_to_levels); checkpoints without stored levels are not snapped.
+    # Off by default: it helps a policy whose chunks commit to one future (shortcut jumps) and hurts one whose
+    # chunk is a conditional mean (1-NFE Euler of the plain drift): measured in docs/results.md.
+    snap_levels: bool = False
 
     def validate(self) -> None:
         if self.clamp_margin is not None and not self.clamp_margin >= 0:

@@ -24,7 +24,10 @@ from tp_policy_node.policy.processing import encoder_image_size
 def build_method(config: PolicyConfig, layout: DataLayout) -> GenerativeMethod:
     m = config.method
     if m.name == "temporal":
-        return make_method("temporal", eps=m.eps, source=m.source, shift_steps=layout.windows.shift)
+        return make_method(
+            "temporal", eps=m.eps, source=m.source, shift_steps=layout.windows.shift,
+            shortcut_levels=m.shortcut_levels, shortcut_fraction=m.shortcut_fraction,
+        )
     if m.name == "cfm":
         return make_method("cfm")
     return make_method("ddpm", num_train_steps=m.ddpm_train_steps, clip_sample=m.ddpm_clip_sample)
@@ -57,12 +60,13 @@ class PolicyModel(nn.Module):
             cond_hidden=enc.cond_hidden,
         )
         source_dim = d if self.method.uses_history_source else 0
+        jumps = bool(getattr(self.method, "jumps", False))
         if config.network == "film_mlp":
             m = config.film_mlp
             self.net = FiLMMLP(
                 horizon=w.horizon, sample_dim=d, source_dim=source_dim, obs_dim=self.encoder.out_dim,
                 width=m.width, blocks=m.blocks, time_embed_dim=m.time_embed_dim,
-                time_scale=config.unet.time_scale, dropout=m.dropout,
+                time_scale=config.unet.time_scale, dropout=m.dropout, step_embedding=jumps,
             )
         else:
             u = config.unet
@@ -75,6 +79,7 @@ class PolicyModel(nn.Module):
                 kernel_size=u.kernel_size,
                 n_groups=u.n_groups,
                 time_scale=u.time_scale,
+                step_embedding=jumps,
             )
 
     # ------------------------------------------------------------------ parts
@@ -118,12 +123,23 @@ class PolicyModel(nn.Module):
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: dict, noise: dict) -> torch.Tensor:
-        """The training loss: mean squared error of the network against the method's target."""
+        """The training loss: mean squared error of the network against the method's target. With shortcut
+        training the bootstrap rows' target comes from the network itself (no gradient through it)."""
         x0 = self.source(batch)
         cond = self.encode(batch, noise.get("crop"))
         ex = self.method.training_example(x0, batch["x1"], noise)
-        pred = self.net(ex.sample, ex.time, x0 if self.method.uses_history_source else None, cond)
-        return F.mse_loss(pred, ex.target)
+        source = x0 if self.method.uses_history_source else None
+        pred = self.net(ex.sample, ex.time, source, cond, step=ex.step)
+        target = ex.target
+        if ex.bootstrap is not None and bool(ex.bootstrap.any()):
+            rows = ex.bootstrap
+            src = None if source is None else source[rows]
+            obs = None if cond is None else cond[rows].detach()
+            with torch.no_grad():
+                boot = self.method.bootstrap_target(lambda x, lam, step: self.net(x, lam, src, obs, step=step), ex, x0)
+            target = target.clone()
+            target[rows] = boot
+        return F.mse_loss(pred, target)
 
     # ------------------------------------------------------------------ inference
     def make_field(
@@ -138,11 +154,12 @@ class PolicyModel(nn.Module):
         cache = {} if time_cache is None else time_cache
         device = x0.device
 
-        def field(x: torch.Tensor, lam: float) -> torch.Tensor:
-            key = float(lam)
+        def field(x: torch.Tensor, lam: float, step: float = 0.0) -> torch.Tensor:
+            key = (float(lam), float(step))
             terms = cache.get(key)
             if terms is None:
-                terms = self.net.time_film(torch.full((1,), key, device=device, dtype=x.dtype))
+                lam_t = torch.full((1,), key[0], device=device, dtype=x.dtype)
+                terms = self.net.time_film(lam_t, torch.full_like(lam_t, key[1]))
                 cache[key] = terms
             return body(x, source, self.net.combine_film(terms, obs_terms))
 
@@ -152,9 +169,9 @@ class PolicyModel(nn.Module):
         """The network as a Field, eager and unhoisted: a full forward (time embedding + FiLM) per call."""
         source = x0 if self.method.uses_history_source else None
 
-        def field(x: torch.Tensor, lam: float) -> torch.Tensor:
+        def field(x: torch.Tensor, lam: float, step: float = 0.0) -> torch.Tensor:
             lam_t = torch.full((x.shape[0],), float(lam), device=x.device, dtype=x.dtype)
-            return self.net(x, lam_t, source, cond)
+            return self.net(x, lam_t, source, cond, step=torch.full_like(lam_t, float(step)))
 
         return field
 

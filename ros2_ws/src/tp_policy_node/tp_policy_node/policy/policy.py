@@ -240,7 +240,7 @@ class Policy:
             encoded = time.perf_counter()
             field = self.model.make_field(x0, cond, self._time_cache, body=self._body)
             result = self.model.method.sample(field, x0, nfe, sampler, noise_scale, generator, return_trajectory)
-        positions = chunk_positions(result.sample[0], self.state_norm, inf.clamp_margin)
+        positions = chunk_positions(result.sample[0], self.state_norm, inf.clamp_margin, inf.snap_levels)
         if not np.all(np.isfinite(positions)):
             raise RuntimeError(f"policy produced a non-finite chunk at t={obs.stamp_s:.3f} s; refusing to return it")
         latency = time.perf_counter() - start

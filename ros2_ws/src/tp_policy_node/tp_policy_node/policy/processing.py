@@ -78,12 +78,33 @@ def observation_batch(
 
 
 def chunk_positions(
-    x1_normalized: torch.Tensor, state_norm: Normalizer, clamp_margin: float | None = None
+    x1_normalized: torch.Tensor, state_norm: Normalizer, clamp_margin: float | None = None, snap: bool = False
 ) -> np.ndarray:
     """Network output (H, D) normalized -> joint-space chunk (H, D) float64 in the state's units, clamped to the
-    training data's range widened by `clamp_margin` x that range per dimension (None: not clamped)."""
+    training data's range widened by `clamp_margin` x that range per dimension (None: not clamped), and with
+    `snap` every discrete dimension on its nearest level (`snap_to_levels`)."""
     chunk = state_norm.unnormalize(x1_normalized.detach().to("cpu", torch.float64).numpy())
-    return clamp_to_range(chunk, state_norm, clamp_margin)
+    chunk = clamp_to_range(chunk, state_norm, clamp_margin)
+    return snap_to_levels(chunk, state_norm) if snap else chunk
+
+
+def snap_to_levels(chunk: np.ndarray, state_norm: Normalizer) -> np.ndarray:
+    """Every value of a discrete dimension (one the demos only ever gave a few values) moved to the nearest of them.
+
+    The hand's command is a button (open -1.5, stop 0, close 1.2 rad/s in the simulated demos); where the demos
+    differ in when it was pressed, a generated chunk can hold a blend (0.4 rad/s: one Euler step from the source
+    returns the conditional mean), a command no operator gave: the fingers then close a third as fast as taught,
+    and the arm lifts before the grasp holds. Snapping decides for the nearer level, as policies with a binary
+    gripper threshold their gripper action. Dimensions with many values (the joints) are left alone."""
+    if state_norm.levels is None:
+        return chunk
+    out = np.array(chunk, dtype=np.float64, copy=True)
+    for d, levels in enumerate(state_norm.levels):
+        if levels is None:
+            continue
+        values = np.asarray(levels)
+        out[..., d] = values[np.abs(out[..., d, None] - values).argmin(axis=-1)]
+    return out
 
 
 def clamp_to_range(chunk: np.ndarray, state_norm: Normalizer, margin: float | None) -> np.ndarray:
