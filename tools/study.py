@@ -19,13 +19,15 @@ plots in docs/results/.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
+import time
 from pathlib import Path
 
 from tp_policy_node.pipeline.stages import PipelineError
 from tp_policy_node.pipeline.study import Study, StudyConfig
-from tp_policy_node.pipeline.study_report import results_markdown
+from tp_policy_node.pipeline.study_report import results_markdown, table1_record
 from tp_policy_node.train.config import deep_merge
 from tp_wam_bridge.config_io import ConfigError, atomic_write_text, from_dict, read_mapping, to_dict
 
@@ -81,6 +83,10 @@ def main(argv=None) -> int:
     plots = results.parent / "results" / config.name
     body = results_markdown(study, command, plots, f"results/{config.name}")
     update_results(results, config.name, body)
+    if "table1" in config.experiments:  # what a main job's report shows as "the other rungs"
+        record = table1_record(study, command, time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
+        plots.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(plots / "table1.json", json.dumps(record, indent=1) + "\n")
     print(f"results: {results} (section {config.name}); plots in {plots}")
     return 0
 

@@ -58,4 +58,42 @@ def test_finished_evaluations_show_success_with_the_grasped_rate(tmp_path):
     succ, grasp = written[study.graph.stages[stage].artifact]
     assert f"{100 * succ / 4:.0f}% ({succ}/4), grasped {100 * grasp:.0f}%" in row
     t1 = [line for line in text.splitlines() if line.startswith("| ph | TP |")][0]
-    assert t1.rstrip().endswith("| 1 x 1 |") and "%" in t1.split("|")[6]
+    assert t1.rstrip().endswith("| 1 x 1 | 4 |") and "%" in t1.split("|")[6]
+
+
+def test_a_main_job_report_shows_the_other_rungs_of_the_last_study_runs(tmp_path):
+    """tools/study.py's table1.json of a study on another task is what the main job's report prints as the
+    other rungs: that task's rows with the study's budget, command and date; a study of the job's own task and
+    an older study of the same task are left out."""
+    import dataclasses
+    import json
+
+    from tp_policy_node.pipeline.config import MainJobConfig
+    from tp_policy_node.pipeline.report import other_rungs
+    from tp_policy_node.pipeline.study_report import table1_record
+
+    results = tmp_path / "results"
+    for name, task, date, succ in (("lift_new", "lift", "2026-12-17 03:00 UTC", 3),
+                                   ("lift_old", "lift", "2026-12-01 03:00 UTC", 0),
+                                   ("place_run", "place", "2026-12-17 04:00 UTC", 1)):
+        study = Study(StudyConfig(name=name, task=task, styles=("ph",), seeds=(0,), last_checkpoints=1,
+                                  experiments=("table1",), episodes=4), tmp_path / name, echo=lambda _m: None)
+        for e in study.evals:
+            artifact = study.graph.stages[e["stage"]].artifact
+            artifact.parent.mkdir(parents=True, exist_ok=True)
+            artifact.write_text(json.dumps({"summary": _summary(succ if e["method"] == "temporal" else 0, 4, 0.5)}))
+        record = table1_record(study, f"python tools/study.py --out {name}", date)
+        (results / name).mkdir(parents=True)
+        (results / name / "table1.json").write_text(json.dumps(record))
+    assert [(r["method"], r["max_mean"]) for r in record["rows"]] == [("ddpm", 0.0), ("cfm", 0.0),
+                                                                       ("temporal", 0.25)]
+    cfg = MainJobConfig(study_results=str(results))
+    assert cfg.sim.task == "place"
+    text = "\n".join(other_rungs(cfg))
+    rows = [line for line in text.splitlines() if line.startswith("| `")]
+    assert len(rows) == 3 and all(r.startswith("| `lift` | privileged (state only) | 40 ph |") for r in rows)
+    tp = next(r for r in rows if "| TP |" in r)
+    assert "| 75 +- 0 % |" in tp and "1 x 1 x 4" in tp and "2026-12-17 03:00 UTC" in tp
+    assert "python tools/study.py --out lift_new" in text and "lift_old" not in text and "place_run" not in text
+    empty = "\n".join(other_rungs(dataclasses.replace(cfg, study_results=str(tmp_path / "none"))))
+    assert "No study run of another task is on record" in empty

@@ -331,6 +331,8 @@ def write_report(job, command: str | None = None) -> Path:
         add("![success vs NFE](success_vs_nfe.png)")
         add("")
 
+    lines += other_rungs(cfg)
+
     # ------------------------------------------------------------------ transport
     add("## Transport cost and straightness")
     add("")
@@ -429,6 +431,44 @@ def write_report(job, command: str | None = None) -> Path:
     path = rdir / "report.md"
     atomic_write_text(path, "\n".join(lines))
     return path
+
+
+def other_rungs(cfg) -> list[str]:
+    """The report's "other rungs" section: Table 1 of the last study run on every other task, as recorded in
+    `<study_results>/<study>/table1.json` (the newest per task and observation), with its command and date."""
+    out = ["## The other rungs (last study run)", ""]
+    records = []
+    for path in sorted(Path(cfg.study_results).glob("*/table1.json")):
+        rec = _read_json(path)
+        if rec and rec.get("rows") and rec.get("task") != cfg.sim.task:
+            records.append((path, rec))
+    newest: dict[tuple[str, str], tuple[Path, dict]] = {}
+    for path, rec in records:
+        key = (rec["task"], rec.get("spec", ""))
+        if key not in newest or rec.get("date_utc", "") > newest[key][1].get("date_utc", ""):
+            newest[key] = (path, rec)
+    if not newest:
+        out += [f"No study run of another task is on record in `{cfg.study_results}` (`tools/study.py` writes "
+                "`<study>/table1.json` there).", ""]
+        return out
+    out += ["Not this job's run: measured by `tools/study.py` with its own budget (below), on the tasks this job did "
+            "not run. Max / Average: success over the study's last checkpoints, mean +- std over its seeds.", "",
+            "| task | observation | demos | method | NFE | Max success | Average success | grasped | seeds x "
+            "checkpoints x episodes | budget | measured |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (task, spec), (_path, rec) in sorted(newest.items()):
+        for r in rec["rows"]:
+            out.append(
+                f"| `{task}` | {observation_kind(spec)} | {rec['demos']} {r['style']} | {METHOD_LABELS[r['method']]} | "
+                f"{r['nfe']} | {100 * r['max_mean']:.0f} +- {100 * r['max_std']:.0f} % | "
+                f"{100 * r['average_mean']:.0f} +- {100 * r['average_std']:.0f} % | {100 * r['grasped']:.0f} % | "
+                f"{r['seeds']} x {r['checkpoints']} x {r['episodes_per_evaluation']} | preset `{rec['preset']}`, "
+                f"{rec['steps']} x {rec['batch_size']} | {rec['date_utc']} |")
+    out.append("")
+    for (task, _spec), (path, rec) in sorted(newest.items()):
+        reduced = f" Reduced protocol: {'; '.join(rec['reduced'])}." if rec.get("reduced") else ""
+        out.append(f"- `{task}`: `{rec['command']}` ({rec['date_utc']}, `{path}`).{reduced}")
+    out.append("")
+    return out
 
 
 def _float(x):

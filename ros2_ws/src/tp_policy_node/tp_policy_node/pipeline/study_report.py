@@ -41,11 +41,13 @@ def _label(method: str) -> str:
     return "DP (DDPM)" if method == "ddpm" else METHOD_LABELS[method]
 
 
-def table1(study) -> tuple[list[str], dict]:
-    """Max / Average success over the last checkpoints per (style, method), mean +- std over seeds."""
+def table1_rows(study) -> tuple[list[dict], list[dict]]:
+    """Table 1 as records: per (style, method) the Max / Average success over the last checkpoints (mean and std
+    over seeds), the grasped rate, and the evaluations behind it; and Table 2's transport per (style, method)."""
     per = defaultdict(lambda: defaultdict(list))  # (style, method) -> seed -> [rates over checkpoints]
     transport = defaultdict(list)
     grasped = defaultdict(list)  # (style, method) -> grasped rate of every evaluation
+    episodes = defaultdict(list)
     nfe = {}  # (style, method) -> the NFE it was evaluated at (the study's, from the method's default)
     for e in study.evals:
         if e["experiment"] != "table1":
@@ -53,33 +55,66 @@ def table1(study) -> tuple[list[str], dict]:
         s = _summary(study, e["stage"])
         if s is None:
             continue
-        per[(e["style"], e["method"])][e["seed"]].append(s["success_rate"])
-        grasped[(e["style"], e["method"])].append(_grasped(s))
-        nfe[(e["style"], e["method"])] = e["nfe"]
+        key = (e["style"], e["method"])
+        per[key][e["seed"]].append(s["success_rate"])
+        grasped[key].append(_grasped(s))
+        episodes[key].append(int(s["episodes"]))
+        nfe[key] = e["nfe"]
         if s["transport_ee"]["mean"] is not None:
-            transport[(e["style"], e["method"])].append((s["transport_ee"]["mean"], s["straightness_ee"]["mean"],
-                                                        s["latency_cpu_ms"]["median"]))
-    lines = ["| demos | method | NFE | Max success | Average success | grasped (mean) | seeds x checkpoints |",
-             "|---|---|---|---|---|---|---|"]
-    data = {}
+            transport[key].append((s["transport_ee"]["mean"], s["straightness_ee"]["mean"],
+                                   s["latency_cpu_ms"]["median"]))
+    rows = []
     for (style, method), seeds in sorted(per.items(), key=lambda kv: (kv[0][0], ["ddpm", "cfm", "temporal"].index(
             kv[0][1]))):
         mx = [max(v) for v in seeds.values()]
         av = [float(np.mean(v)) for v in seeds.values()]
-        n_ck = max(len(v) for v in seeds.values())
-        label = _label(method)
-        lines.append(f"| {style} | {label} | {nfe[(style, method)]} | "
-                     f"{100 * np.mean(mx):.1f} +- {100 * np.std(mx):.1f} | "
-                     f"{100 * np.mean(av):.1f} +- {100 * np.std(av):.1f} | "
-                     f"{100 * np.mean(grasped[(style, method)]):.0f}% | {len(seeds)} x {n_ck} |")
-        data[(style, method)] = (mx, av)
-    t2 = ["| demos | method | transport cost (EE) | straightness (EE) | latency CPU median [ms] |",
-          "|---|---|---|---|---|"]
+        rows.append({"style": style, "method": method, "nfe": nfe[(style, method)],
+                     "max_mean": float(np.mean(mx)), "max_std": float(np.std(mx)),
+                     "average_mean": float(np.mean(av)), "average_std": float(np.std(av)),
+                     "grasped": float(np.mean(grasped[(style, method)])), "seeds": len(seeds),
+                     "checkpoints": max(len(v) for v in seeds.values()),
+                     "episodes_per_evaluation": min(episodes[(style, method)])})
+    t2 = []
     for (style, method), vals in sorted(transport.items()):
         v = np.asarray(vals)
-        label = _label(method)
-        t2.append(f"| {style} | {label} | {v[:, 0].mean():.2f} | {v[:, 1].mean():.3f} | {v[:, 2].mean():.1f} |")
-    return lines + [""] + t2, data
+        t2.append({"style": style, "method": method, "transport_ee": float(v[:, 0].mean()),
+                   "straightness_ee": float(v[:, 1].mean()), "latency_cpu_ms": float(v[:, 2].mean())})
+    return rows, t2
+
+
+def table1_lines(rows: list[dict]) -> list[str]:
+    """Table 1 records as Markdown rows."""
+    lines = ["| demos | method | NFE | Max success | Average success | grasped (mean) | seeds x checkpoints "
+             "| episodes each |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['style']} | {_label(r['method'])} | {r['nfe']} | "
+                     f"{100 * r['max_mean']:.1f} +- {100 * r['max_std']:.1f} | "
+                     f"{100 * r['average_mean']:.1f} +- {100 * r['average_std']:.1f} | "
+                     f"{100 * r['grasped']:.0f}% | {r['seeds']} x {r['checkpoints']} | "
+                     f"{r['episodes_per_evaluation']} |")
+    return lines
+
+
+def table1(study) -> list[str]:
+    """Table 1 (success over the last checkpoints) and Table 2 (transport) of a study as Markdown."""
+    rows, transport = table1_rows(study)
+    t2 = ["| demos | method | transport cost (EE) | straightness (EE) | latency CPU median [ms] |",
+          "|---|---|---|---|---|"]
+    for r in transport:
+        t2.append(f"| {r['style']} | {_label(r['method'])} | {r['transport_ee']:.2f} | {r['straightness_ee']:.3f} "
+                  f"| {r['latency_cpu_ms']:.1f} |")
+    return table1_lines(rows) + [""] + t2
+
+
+def table1_record(study, command: str, date_utc: str) -> dict:
+    """What a main job's report shows of this study (pipeline/report.py "The other rungs"): its Table 1 with the
+    task, observation, budget, command and date it was measured with."""
+    c = study.config
+    rows, transport = table1_rows(study)
+    return {"study": c.name, "task": c.task, "spec": c.spec, "date_utc": date_utc, "command": command,
+            "demos": c.demos, "steps": c.training.steps, "batch_size": c.training.batch_size,
+            "preset": c.training.preset, "overrides": dict(c.training.set), "reduced": c.reduced(),
+            "rows": rows, "transport": transport}
 
 
 def sweep(study, experiment: str, key: str, label: str) -> tuple[list[str], dict]:
@@ -172,7 +207,7 @@ def results_markdown(study, command: str, plots_dir: Path, plots_rel: str) -> st
     out.append("")
     exp = set(c.experiments)
     if "table1" in exp:
-        lines, _ = table1(study)
+        lines = table1(study)
         out += ["### Success over the last checkpoints (paper Table 1) and transport (paper Table 2)", "", *lines, ""]
     for key, sw in SWEEPS.items():
         if key not in exp:
