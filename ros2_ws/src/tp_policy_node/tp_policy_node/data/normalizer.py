@@ -14,11 +14,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-# A dimension with at most this many distinct values in the fitted data is discrete (its values kept as levels).
-MAX_LEVELS = 4
-
 import numpy as np
 import torch
+
+# A dimension with at most this many distinct values in the fitted data is discrete (its values kept as levels).
+MAX_LEVELS = 4
 
 
 @dataclass(frozen=True)
