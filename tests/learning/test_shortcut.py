@@ -62,7 +62,11 @@ def test_training_rows_sit_on_their_jump_grid():
     assert set(d.unique().tolist()) == {1.0, 0.5, 0.25}
     assert torch.all(torch.remainder(ex.time[boot], d) == 0) and torch.all(ex.time[boot] + d <= 1.0)
     assert torch.equal(ex.sample[boot][d == 1.0], x0[boot][d == 1.0])  # the full jump starts at the source
-    assert torch.all(ex.step[~boot] == 0) and torch.all(ex.finest[boot] == (d == 0.25))
+    assert torch.all(ex.step[~boot] == 0)
+    # The finest rows (d = 1/4) bootstrap from the drift, the coarser ones from half jumps.
+    seen = []
+    method.bootstrap_target(lambda x, lam, s: seen.append(s.clone()) or torch.zeros_like(x), ex, x0)
+    torch.testing.assert_close(seen[0], torch.where(d == 0.25, torch.zeros_like(d), d / 2))
     assert method.jump_size(1) == 1.0 and method.jump_size(4) == 0.25 and method.jump_size(8) is None
     assert make_method("temporal").jump_size(1) is None
     with pytest.raises(ValueError, match="shortcut_levels"):

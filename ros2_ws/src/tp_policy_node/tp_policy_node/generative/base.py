@@ -29,11 +29,10 @@ class TrainingExample:
     sample: torch.Tensor  # (B, H, D) the network's generated-sample input
     time: torch.Tensor  # (B,) in [0, 1]
     target: torch.Tensor  # (B, H, D) regression target
-    # Shortcut training only (generative/temporal.py): the jump size d asked of each row (0: the drift), which
-    # rows take the self-consistency target instead of `target`, and which of those bootstrap from the drift.
+    # Shortcut training only (generative/temporal.py): the jump size d asked of each row (0: the drift) and which
+    # rows take the self-consistency target instead of `target`.
     step: torch.Tensor | None = None  # (B,)
     bootstrap: torch.Tensor | None = None  # (B,) bool
-    finest: torch.Tensor | None = None  # (B,) bool
 
 
 @dataclass
@@ -49,6 +48,7 @@ class GenerativeMethod(ABC):
 
     name: str = ""
     uses_history_source: bool = False  # True: the network gets x0 as extra input channels
+    jumps: bool = False  # True: the network also takes a jump size (Temporal Policy's shortcut training)
     samplers: tuple[str, ...] = ()
     default_sampler: str = ""
     default_nfe: int = 10

@@ -226,15 +226,14 @@ class TemporalInterpolant(GenerativeMethod):
             target=drift_target(x0, x1, lam, z, self.eps),
             step=torch.where(bootstrap, d, torch.zeros_like(d)),
             bootstrap=bootstrap,
-            finest=level == self.shortcut_levels - 1,
         )
 
     def bootstrap_target(self, field, example: TrainingExample, x0: torch.Tensor) -> torch.Tensor:
         """The self-consistency target of the example's bootstrap rows (`shortcut_target`)."""
         rows = example.bootstrap
-        return shortcut_target(
-            field, example.sample[rows], x0[rows], example.time[rows], example.step[rows], example.finest[rows]
-        )
+        step = example.step[rows]
+        finest = step == shortcut_step_sizes(self.shortcut_levels)[-1]  # powers of 2: compared exactly
+        return shortcut_target(field, example.sample[rows], x0[rows], example.time[rows], step, finest)
 
     # ------------------------------------------------------------------ inference
     def sample(

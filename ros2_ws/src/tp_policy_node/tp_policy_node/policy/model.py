@@ -60,7 +60,7 @@ class PolicyModel(nn.Module):
             cond_hidden=enc.cond_hidden,
         )
         source_dim = d if self.method.uses_history_source else 0
-        jumps = bool(getattr(self.method, "jumps", False))
+        jumps = self.method.jumps
         if config.network == "film_mlp":
             m = config.film_mlp
             self.net = FiLMMLP(
