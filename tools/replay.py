@@ -72,7 +72,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         spec = load_cell_spec(args.spec)
-        demo = load_recorded_demo(args.bag, spec)
+        demo, left_out = load_recorded_demo(args.bag, spec).longest_stretch(spec.resample.max_joint_gap_s)
+        for part in left_out:
+            print(f"note: replaying the leader's longest stretch without a gap over "
+                  f"{spec.resample.max_joint_gap_s} s; left out {part}")
         bridge = load_bridge_config(args.bridge_config)
         sim = load_sim_config(args.sim_config) if args.sim_config else None
         result = replay_demo(demo, spec, bridge, sim, seed=args.seed)

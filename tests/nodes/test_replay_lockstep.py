@@ -108,3 +108,26 @@ def test_replay_names_missing_streams(tmp_path, sim_spec, typestore, capsys):
                       cv.arrays_to_joint_state(f, t, sim_spec.follower.joints, np.zeros(7)))
     assert load_tool().main([str(path)]) == 2
     assert "no leader topic /leader/joint_states" in capsys.readouterr().err
+
+
+def test_replay_leaves_out_a_sample_far_from_the_demo(demo_bag, tmp_path, sim_spec, typestore, capsys):
+    """A leader and follower sample stamped 0 s (what a node on sim time publishes before the first /clock):
+    the replay covers the demo's own stretch, says what it left out, and still reproduces the follower."""
+    from tp_policy_node.data.bag_reader import BagSource
+
+    path = tmp_path / "with_outlier"
+    f = cv.RosbagsFactory(typestore)
+    with BagSource(demo_bag) as src, BagWriter(path, typestore=typestore) as bag:
+        for topic in sorted(src.topics):
+            bag.add_topic(topic, src.topics[topic].msgtype)
+        for topic, joints in ((sim_spec.leader.topic, sim_spec.leader.joints),
+                              (sim_spec.follower.topic, sim_spec.follower.joints)):
+            bag.write(topic, int(T0 * 1e9) - 1000, cv.arrays_to_joint_state(f, 0.0, joints, np.zeros(len(joints))))
+        for raw in src.messages():
+            bag.write(raw.topic, raw.log_time_ns, typestore.deserialize_cdr(bytes(raw.data), raw.msgtype))
+    out = tmp_path / "replay.json"
+    assert load_tool().main([str(path), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "left out 1 leader sample(s) at 0.000..0.000 s" in text, text[:2000]
+    tracking = json.loads(out.read_text())["tracking"]
+    assert tracking["total_rms_rad"] < 1e-3 and tracking["samples"] > 900

@@ -107,6 +107,8 @@ def test_a_demo_recorded_through_ros2_launch_converts_and_replays(tmp_path, ros_
         assert demo["actions"].shape[0] >= 10 and len(demo["timestamps"]) == demo["actions"].shape[0]
     rep = _run_tool("replay.py", bag, "--spec", "cell_sim", "--json", tmp_path / "replay.json")
     assert rep.returncode == 0, rep.stdout[-3000:] + rep.stderr[-3000:]
+    # The bridge waits for the first /clock: no joint state stamped 0 s before it, nothing left out.
+    assert "left out" not in rep.stdout, rep.stdout[:2000]
     report = json.loads((tmp_path / "replay.json").read_text())
     rms = report["tracking"]["total_rms_rad"]
     print(f"tools/replay.py on the ROS-recorded demo: tracking rms {rms:.2e} rad")

@@ -126,6 +126,16 @@ class BridgeNode(Node):
                 delay = min(delay * 2, 2.0)  # a replay's simulated cell starts with the bag: do not miss much
         else:
             return
+        if self.sim_time:
+            # Until the first /clock arrives the ROS clock reads 0: a cycle then would stamp the joint states
+            # 0 s, and a recording of them would span from 1970 to the demo.
+            waited = False
+            while self.get_clock().now().nanoseconds == 0:
+                if not waited:
+                    log.info("waiting for /clock (use_sim_time:=true)")
+                    waited = True
+                if self._closing.wait(0.05):
+                    return
         if self.setup.hand is not None:
             self.setup.hand.start()
         self.loop.start()

@@ -42,6 +42,15 @@ class JointStream:
         idx = [self.names.index(n) for n in names]
         return JointStream(self.stamps_s, self.position[:, idx], tuple(names), self.label)
 
+    def stretches(self, max_gap_s: float) -> list[tuple[int, int]]:
+        """[start, stop) index ranges without a gap longer than max_gap_s between samples, in time order."""
+        breaks = np.flatnonzero(np.diff(self.stamps_s) > max_gap_s) + 1
+        edges = [0, *breaks.tolist(), self.stamps_s.size]
+        return list(zip(edges[:-1], edges[1:]))
+
+    def slice(self, start: int, stop: int) -> "JointStream":
+        return JointStream(self.stamps_s[start:stop], self.position[start:stop], self.names, self.label)
+
 
 @dataclass(frozen=True)
 class JointError:
