@@ -23,7 +23,7 @@ from tqdm import tqdm
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError, load_yaml
 from tp_wam_bridge.sim.config import DEFAULT_TASK, TASKS, SimCellConfig, load_sim_config, with_task
-from tp_wam_bridge.sim.demo_writer import write_demos
+from tp_wam_bridge.sim.demo_writer import recorded_spec, write_demos
 from tp_wam_bridge.sim.teleoperator import TeleoperatorConfig
 
 
@@ -45,6 +45,9 @@ def main(argv=None) -> int:
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
                         help="rosbag2 storage plugin of the bags: mcap (default, what `ros2 bag record` writes on "
                              "Jazzy) or sqlite3 (.db3)")
+    parser.add_argument("--no-cameras", action="store_true",
+                        help="leave the camera topics out of the bags (nothing rendered: for a policy that sees no "
+                             "camera, e.g. --spec cell_sim_privileged; refused when the spec's policy needs one)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if args.episodes < 1:
@@ -53,7 +56,8 @@ def main(argv=None) -> int:
         spec = load_cell_spec(args.spec)
         sim_config = with_task(load_sim_config(args.sim_config) if args.sim_config else SimCellConfig(), args.task)
         teleop = load_yaml(TeleoperatorConfig, args.teleop_config) if args.teleop_config else TeleoperatorConfig()
-    except ConfigError as exc:
+        recorded_spec(spec, cameras=not args.no_cameras)
+    except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
@@ -69,7 +73,7 @@ def main(argv=None) -> int:
     try:
         results = write_demos(args.out, args.episodes, args.style, args.seed, spec, sim_config, teleop,
                               max_attempts=args.max_attempts, workers=args.workers, keep_failed=args.keep_failed,
-                              storage=args.storage, progress=progress)
+                              storage=args.storage, progress=progress, cameras=not args.no_cameras)
     except FileExistsError as exc:
         bar.close()
         print(f"error: {exc}", file=sys.stderr)

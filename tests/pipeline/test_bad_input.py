@@ -145,3 +145,25 @@ def test_the_default_main_job_trains_temporal_policy_and_baselines_come_with_the
     assert with_baselines(both) == both  # adding them twice changes nothing
     plan = [j.name for j in MainJob(both, tmp_path / "out", echo=lambda _m: None).plan()]
     assert {"train_temporal", "train_cfm", "train_ddpm", "eval_ddpm_nfe100_ddpm"} <= set(plan)
+
+
+def test_demos_record_the_cameras_only_for_a_policy_that_looks_through_one(tmp_path):
+    """demos.cameras: auto -> sim_demos.py --no-cameras for the state-only default, cameras kept for cell_sim;
+    record keeps them; skip on a cameras spec is refused at validation, naming the key."""
+    import dataclasses
+
+    from tp_policy_node.pipeline.config import DemosConfig, quick_config
+    from tp_policy_node.pipeline.main_job import MainJob
+
+    def demos_argv(cfg):
+        jobs = {j.name: j for j in MainJob(cfg, tmp_path / cfg.spec, echo=lambda _m: None).plan()}
+        return jobs["demos"].argv
+
+    quick = quick_config()
+    assert quick.spec == "cell_sim" and "--no-cameras" not in demos_argv(quick)
+    priv = dataclasses.replace(quick, spec="cell_sim_privileged")
+    assert "--no-cameras" in demos_argv(priv)
+    keep = dataclasses.replace(priv, demos=dataclasses.replace(priv.demos, cameras="record"))
+    assert "--no-cameras" not in demos_argv(keep)
+    with pytest.raises(ConfigError, match="cameras"):
+        dataclasses.replace(quick, demos=DemosConfig(episodes=3, cameras="skip")).validate()

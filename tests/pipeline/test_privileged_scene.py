@@ -282,3 +282,34 @@ def test_quick_main_job_runs_end_to_end_on_the_privileged_spec(tool, tmp_path):
     assert ev["checkpoint"]["cell_spec"] == "wam_mug_hang_sim_privileged"
     episode = ev["episodes"][0]
     assert episode["chunks"] > 0 and not episode["tick_problems"], episode["tick_problem_examples"]
+
+
+def test_demos_without_cameras_convert_to_the_same_privileged_dataset(place_demo, priv_spec, priv_dataset,
+                                                                      tmp_path):
+    """cameras=False (sim_demos.py --no-cameras, the main job's demos.cameras: auto on a state-only spec): the
+    same demo without the camera topics, and the privileged dataset converted from it is the one from the bag
+    with cameras, value for value. A spec whose policy looks through a camera is refused."""
+    import h5py
+
+    out = tmp_path / "demos"
+    results = write_demos(out, episodes=1, style="ph", seed=0, spec=priv_spec, sim_config=PLACE, cameras=False)
+    assert [r.written for r in results] == [True], [r.reason for r in results]
+    with Reader(out / "demo_0000") as reader:
+        topics = {c.topic for c in reader.connections}
+    assert not any(t.startswith("/cameras/") for t in topics), topics
+    assert {"/sim/scene_state", "/follower/joint_states", "/bhand/command_applied"} <= topics
+    assert results[0].bag_bytes < 0.5 * sum(p.stat().st_size for p in place_demo[1].rglob("*") if p.is_file())
+
+    path = tmp_path / "nocam.hdf5"
+    assert convert_bags([out / "demo_0000"], priv_spec, path, progress=False, config=None)["totals"]["demos"] == 1
+    with h5py.File(priv_dataset, "r") as a, h5py.File(path, "r") as b:
+        (da,), (db,) = list(a["data"].values()), list(b["data"].values())
+        names = []
+        da.visit(lambda n: names.append(n) if isinstance(da[n], h5py.Dataset) else None)
+        assert "actions" in names and any("scene" in n for n in names), names
+        for n in names:
+            np.testing.assert_array_equal(da[n][()], db[n][()], err_msg=n)
+
+    with pytest.raises(ValueError, match="conditions the policy on cameras"):
+        write_demos(tmp_path / "refused", episodes=1, style="ph", seed=0, spec=_small("cell_sim"),
+                    sim_config=PLACE, cameras=False)

@@ -23,14 +23,27 @@ METHOD_LABELS = {"temporal": "TP", "cfm": "CFM", "ddpm": "DDPM"}
 
 @dataclass(frozen=True)
 class DemosConfig:
-    episodes: int = 100  # ~200 MB of bags each (both cameras raw): 20 GB under <out>/demos
+    episodes: int = 100  # ~200 MB of bags each with both cameras raw (20 GB under <out>/demos), ~6 MB without
     style: Literal["ph", "mh"] = "ph"
     seed: int = 0  # scene seed of the first demo (then +1, ...; failed episodes are skipped)
     workers: int = 2
+    # The camera topics in the bags: `auto` records them when the spec's policy looks through a camera, `record`
+    # always (the bags then also train a cameras policy), `skip` never. Without them a demo writes 36x fewer
+    # bytes and simulates 1.4x faster on two cores (docs/benchmarks.md).
+    cameras: Literal["auto", "record", "skip"] = "auto"
 
     def validate(self) -> None:
         if self.episodes < 1:
             raise ConfigError("episodes", f"must be >= 1, got {self.episodes}")
+        if self.cameras not in ("auto", "record", "skip"):
+            raise ConfigError("cameras", f"must be auto, record or skip, got {self.cameras!r}")
+
+    def records_cameras(self, spec) -> bool:
+        """Whether the demos of `spec` record the camera topics (skip is refused for a policy that needs them)."""
+        if self.cameras == "skip" and spec.conditioning.cameras:
+            raise ConfigError("cameras", f"skip, but cell spec {spec.name!r} conditions the policy on cameras "
+                                         f"{list(spec.conditioning.cameras)}")
+        return self.cameras == "record" or bool(spec.conditioning.cameras)
 
 
 @dataclass(frozen=True)
@@ -152,7 +165,8 @@ class MainJobConfig:
     def validate(self) -> None:
         if self.cores < 1:
             raise ConfigError("cores", f"must be >= 1, got {self.cores}")
-        load_cell_spec(self.spec)  # a ConfigError naming the unknown spec or its bad key, before any stage runs
+        spec = load_cell_spec(self.spec)  # a ConfigError naming the unknown spec or its bad key, before any stage
+        self.demos.records_cameras(spec)  # demos.cameras: skip for a policy that needs a camera is refused here
         if self.replay_episodes < 0:
             raise ConfigError("replay_episodes", f"must be >= 0, got {self.replay_episodes}")
         missing = sorted({r.method for r in self.runs} - set(self.training.methods))

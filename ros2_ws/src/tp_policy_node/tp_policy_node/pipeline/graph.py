@@ -24,6 +24,7 @@ from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
 from tp_policy_node.pipeline.jobs import Job, run_jobs
 from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
+from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import atomic_write_text, read_mapping, save_json, save_yaml, to_dict
 from tp_wam_bridge.control.config import BridgeConfig
 from tp_wam_bridge.sim.config import DEFAULT_TASK, SimCellConfig
@@ -135,6 +136,8 @@ class StageGraph:
             argv = tool("sim_demos.py") + ["--episodes", str(cfg.episodes), "--style", cfg.style, "--out",
                                            str(partial), "--seed", str(cfg.seed), "--workers", str(cfg.workers),
                                            "--spec", self.spec, *self._sim_args()]
+            if not cfg.records_cameras(load_cell_spec(self.spec)):
+                argv.append("--no-cameras")
             mark = self._marker(stage)
 
             def finish(job: Job) -> None:

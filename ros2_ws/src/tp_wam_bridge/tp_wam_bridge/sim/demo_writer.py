@@ -74,6 +74,16 @@ def default_controller_factory(spec: CellSpec, cell: SimCell):
     return BridgeCore(load_bridge_config(), spec, cell.follower_model, cell.leader_model)
 
 
+def recorded_spec(spec: CellSpec, cameras: bool) -> CellSpec:
+    """The spec a demo bag follows: `spec` itself, or without its cameras (refused if the policy needs one)."""
+    if cameras:
+        return spec
+    if spec.conditioning.cameras:
+        raise ValueError(f"cell spec {spec.name!r} conditions the policy on cameras "
+                         f"{list(spec.conditioning.cameras)}: its demos must record them")
+    return dataclasses.replace(spec, cameras=())
+
+
 def run_episode(
     seed: int,
     spec: CellSpec,
@@ -85,8 +95,12 @@ def run_episode(
     keep_failed: bool = False,
     storage: str = "mcap",
     pipelined: bool = True,
+    cameras: bool = True,
 ) -> EpisodeResult:
-    """One teleoperated episode; with bag_path, recorded to a bag that appears only if the episode is kept."""
+    """One teleoperated episode; with bag_path, recorded to a bag that appears only if the episode is kept.
+
+    cameras=False records every topic but the cameras' (nothing rendered): bags for a policy that sees no camera.
+    """
     wall0, cpu0 = time.perf_counter(), time.process_time()
     cell = SimCell(sim_config, spec, seed=seed)
     operator = ScriptedTeleoperator(teleop_config, sim_config, cell.follower_model, cell.leader_model, cell.layout,
@@ -98,15 +112,16 @@ def run_episode(
                              task=sim_config.task)
     controller = controller_factory(spec, cell)
     recorder = None
+    recorded = spec if cameras else recorded_spec(spec, cameras=False)
     if bag_path is not None:
         if pipelined:
-            recorder = PipelinedBagRecorder(bag_path, spec, sim_config, storage)
+            recorder = PipelinedBagRecorder(bag_path, recorded, sim_config, storage)
         else:
             bag = BagWriter(bag_path, storage=storage, custom_data=bag_custom_data(sim_config))
-            recorder = BagRecorder(bag, spec)
+            recorder = BagRecorder(bag, recorded)
     try:
         observers = [recorder] if recorder is not None else []
-        rc = runner_config or RunnerConfig(render_images=recorder is not None and not pipelined)
+        rc = runner_config or RunnerConfig(render_images=recorder is not None and not pipelined and cameras)
         result = LockstepRunner(cell, controller, operator, observers, rc).run()
         st = result.status
         keep = st.success or keep_failed
@@ -167,11 +182,13 @@ def write_demos(
     keep_failed: bool = False,
     storage: str = "mcap",
     progress: Callable[[EpisodeResult, int, int], None] | None = None,
+    cameras: bool = True,
 ) -> list[EpisodeResult]:
     """Write `episodes` successful demos from seeds seed, seed + 1, ... (skipping failures) into out_dir.
 
     Deterministic: the same arguments give the same demos whatever `workers` is (the first `episodes`
     seeds in order whose episode succeeds). Returns every attempted episode's result, in seed order.
+    cameras=False leaves the camera topics out of every bag (run_episode).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -187,11 +204,11 @@ def write_demos(
     save_yaml(sim_config, out / "sim_config.yaml")
     save_yaml(teleop_config, out / "teleop_config.yaml")
     save_yaml(load_bridge_config(), out / "bridge_config.yaml")
-    save_yaml(spec, out / "cell_spec.yaml")
+    save_yaml(recorded_spec(spec, cameras), out / "cell_spec.yaml")
 
     def job(s: int) -> tuple:
         return (s, spec, sim_config, teleop_config, out / f"demo_{s:04d}", None, default_controller_factory,
-                keep_failed, storage)
+                keep_failed, storage, True, cameras)
 
     results: list[EpisodeResult] = []
     written = 0

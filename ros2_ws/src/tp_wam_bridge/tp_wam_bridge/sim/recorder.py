@@ -163,6 +163,7 @@ class PipelinedBagRecorder(RunObserver):
                                                               jpeg_quality), name="demo-recorder")
         self._proc.start()
         child.close()
+        self.wants_snapshots = bool(spec.cameras)  # a spec without cameras: nothing to render
         self._events: list[tuple] = []
         self._batch_steps = int(batch_steps)
         self._steps = 0
@@ -230,7 +231,8 @@ def _recorder_main(conn, bag_path: str, spec: CellSpec, sim_config: SimCellConfi
     bag = None
     try:
         bag = BagWriter(bag_path, storage=storage, custom_data=bag_custom_data(sim_config))
-        renderer = CellRenderer(spec.cameras, sim_config.render, sim_config.scene, sim_config.hand_geometry)
+        renderer = (CellRenderer(spec.cameras, sim_config.render, sim_config.scene, sim_config.hand_geometry)
+                    if spec.cameras else None)
         sink = RecordSink(bag, spec, renderer, jpeg_quality)
         handlers = {
             "joints": sink.joint_states,
