@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the simulated cell: rendering, the 500 Hz cycle, and demo writing (bags with images).
+"""Benchmark of the simulated cell: rendering, the 500 Hz cycle, and demo writing (bags with and without images).
 
     python tools/bench_sim.py                 # 2 demos per recording mode, seeds 0 and 1
     python tools/bench_sim.py --demos 3
@@ -123,21 +123,24 @@ def main() -> None:
 
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench_sim_"))
+    # The state-only spec's demos leave the cameras out (demos.cameras: auto): same episode, nothing rendered.
+    modes = (("pipelined (2 processes)", spec, True, True), ("in-process", spec, False, True),
+             ("pipelined, no cameras (cell_sim_privileged)", load_cell_spec("cell_sim_privileged"), True, False))
     try:
-        for pipelined in (True, False):
+        for i, (mode, mode_spec, pipelined, cameras) in enumerate(modes):
             for seed in range(args.demos):
-                path = tmp / f"demo_{int(pipelined)}_{seed}"
-                res = run_episode(seed, spec, sim_config, TeleoperatorConfig(), path, pipelined=pipelined)
-                rows.append((pipelined, res))
+                path = tmp / f"demo_{i}_{seed}"
+                res = run_episode(seed, mode_spec, sim_config, TeleoperatorConfig(), path, pipelined=pipelined,
+                                  cameras=cameras)
+                rows.append((mode, res))
                 shutil.rmtree(path, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print("Demo writing (ph, bags with both cameras raw at native size, MCAP):\n")
+    print("Demo writing (ph, MCAP; bags with both cameras raw at native size unless said):\n")
     print("| recording | seed | simulated s | wall s | real-time factor | CPU s sim process | CPU s recorder "
           "| factor on free cores | bag MB | written |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for pipelined, r in rows:
-        mode = "pipelined (2 processes)" if pipelined else "in-process"
+    for mode, r in rows:
         # With a core each, a demo takes as long as its busier process: the load-independent speed.
         free = r.sim_duration_s / max(r.sim_cpu_s, r.recorder_cpu_s, 1e-9)
         print(f"| {mode} | {r.seed} | {r.sim_duration_s:.1f} | {r.wall_s:.2f} | {r.real_time_factor:.1f}x "
