@@ -29,7 +29,7 @@ class DemosConfig:
     workers: int = 2
     # The camera topics in the bags: `auto` records them when the spec's policy looks through a camera, `record`
     # always (the bags then also train a cameras policy), `skip` never. Without them a demo writes 36x fewer
-    # bytes and simulates 1.4x faster on two cores (docs/benchmarks.md).
+    # bytes and runs 1.3x faster with two workers on two cores (docs/benchmarks.md).
     cameras: Literal["auto", "record", "skip"] = "auto"
 
     def validate(self) -> None:
