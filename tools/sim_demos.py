@@ -3,10 +3,12 @@
 
     python tools/sim_demos.py --episodes 20 --style ph --out demos/ph --seed 0
     python tools/sim_demos.py --task place --episodes 20 --style mh --out demos/place_mh --seed 1000 --workers 2
+    python tools/sim_demos.py --task place --episodes 100 --out demos/priv --spec cell_sim_privileged --no-cameras
 
 The scripted teleoperator pushes the simulated leader; the bridge core couples it to the follower (TELEOP);
 the bags carry the cell spec's topics at their rates (joint states 500 Hz, images 30 FPS, hand state and
-applied hand commands, arbitration state); each bag's metadata names the task (custom_data tp.task).
+applied hand commands, arbitration state; `--no-cameras` leaves the images out, for a policy that reads none);
+each bag's metadata names the task (custom_data tp.task).
 Failed or unreachable episodes are skipped with their reason and
 the next seed is tried. Beside the bags: per-demo JSON metadata, the configs used, and demos.json.
 """
