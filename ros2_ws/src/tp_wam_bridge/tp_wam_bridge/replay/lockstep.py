@@ -50,15 +50,15 @@ class RecordedDemo:
         A recording can hold samples far from the demo (a stamp of 0 published before a sim clock ran, a
         pause): replaying from the first to the last stamp would simulate the whole hole.
         """
-        parts = [(a, b) for a, b in self.leader.stretches(max_gap_s) if b - a >= 2]
-        if not parts:
-            raise ValueError(f"{self.name or 'demo'}: the leader stream has no two samples within {max_gap_s} s")
-        a, b = max(parts, key=lambda p: self.leader.stamps_s[p[1] - 1] - self.leader.stamps_s[p[0]])
         t = self.leader.stamps_s
-        left_out = tuple(f"{b_ - a_} leader sample(s) at {t[a_]:.3f}..{t[b_ - 1]:.3f} s"
-                         for a_, b_ in self.leader.stretches(max_gap_s) if (a_, b_) != (a, b))
-        if not left_out:
+        stretches = self.leader.stretches(max_gap_s)
+        if len(stretches) == 1:
             return self, ()
+        a, b = max(stretches, key=lambda p: t[p[1] - 1] - t[p[0]])
+        if b - a < 2:
+            raise ValueError(f"{self.name or 'demo'}: the leader stream has no two samples within {max_gap_s} s")
+        left_out = tuple(f"{b_ - a_} leader sample(s) at {t[a_]:.3f}..{t[b_ - 1]:.3f} s"
+                         for a_, b_ in stretches if (a_, b_) != (a, b))
         start_s, end_s = float(t[a]), float(t[b - 1])
         commands = tuple(c for c in self.hand_commands if start_s - max_gap_s <= c.stamp_s <= end_s)
         cut = RecordedDemo(self.leader.slice(a, b), self.follower, commands, self.name)

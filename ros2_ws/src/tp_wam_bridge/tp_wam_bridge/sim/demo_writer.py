@@ -112,7 +112,7 @@ def run_episode(
                              task=sim_config.task)
     controller = controller_factory(spec, cell)
     recorder = None
-    recorded = spec if cameras else recorded_spec(spec, cameras=False)
+    recorded = recorded_spec(spec, cameras)
     if bag_path is not None:
         if pipelined:
             recorder = PipelinedBagRecorder(bag_path, recorded, sim_config, storage)
