@@ -6,6 +6,8 @@
     python tools/train.py --config my_train.yaml --out runs/train/x --set policy.method.eps=0.5
     python tools/train.py --data ... --out ... --resume                            # continue the run exactly
     python tools/train.py --data ... --out ... --resume-or-start                   # continue, or start if none
+    python tools/train.py --config <teacher>/train_config.yaml --out runs/train/tp_1step --steps 1000 \
+        --set distill.teacher=<teacher run> --set optim.lr=0.0003   # a one-step student (train/distill.py)
     torchrun --nproc-per-node 4 tools/train.py --preset paper --data ... --out ...  # multi-GPU / multi-node DDP
 
 The config is tp_policy_node.train.config.TrainConfig: a preset (cpu | paper | dp) with the YAML's and the flags'
@@ -68,7 +70,13 @@ def overrides_from(args: argparse.Namespace) -> dict:
         if "=" not in item:
             raise ConfigError(item, "--set expects KEY=VALUE")
         key, text = item.split("=", 1)
-        set_dotted(over, key.strip(), yaml.safe_load(text))
+        value = yaml.safe_load(text)
+        if isinstance(value, str):
+            try:  # YAML 1.1 reads 3e-4 (no dot) as a string; a number is what the user meant
+                value = float(value) if value.strip().lower() not in ("nan", "inf", "-inf", "infinity") else value
+            except ValueError:
+                pass
+        set_dotted(over, key.strip(), value)
     return over
 
 

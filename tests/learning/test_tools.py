@@ -26,6 +26,16 @@ def test_train_help_names_the_options():
         assert flag in out.stdout
 
 
+def test_train_set_reads_exponent_numbers_and_nested_config_errors(tmp_path):
+    out = run_tool(TOOLS / "train.py", "--out", tmp_path / "r", "--data", tmp_path / "d.hdf5", "--print-config",
+                   "--set", "optim.lr=3e-4", "--set", "distill.teacher=some/run")
+    assert out.returncode == 0, out.stderr
+    assert "lr: 0.0003" in out.stdout and "teacher: some/run" in out.stdout
+    bad = run_tool(TOOLS / "train.py", "--out", tmp_path / "r", "--data", tmp_path / "d.hdf5", "--print-config",
+                   "--set", "distill.teacher=some/run", "--set", "distill.teacher_nfe=1")
+    assert bad.returncode == 2 and "distill.teacher_nfe: must be >= 2" in bad.stderr
+
+
 def test_offline_eval_prints_metrics_and_refuses_other_data(tmp_path, learn, sim_spec_dict):
     spec = learn.tiny_spec(sim_spec_dict)
     data = learn.write_dataset(tmp_path / "d.hdf5", spec, demos=3, length=30)

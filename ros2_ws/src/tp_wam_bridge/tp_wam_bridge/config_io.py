@@ -59,6 +59,9 @@ def _convert(tp: Any, value: Any, key: str, source: str | None) -> Any:
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
+        options = [a for a in args if a is not type(None)]
+        if len(options) == 1:  # X | None: X's own error names what is wrong inside it
+            return _convert(options[0], value, key, source)
         errors = []
         for option in args:
             if option is type(None):
