@@ -43,6 +43,27 @@ class StillConfig:
 
 
 @dataclass(frozen=True)
+class HistoryNoiseConfig:
+    """Augmentation of the training windows' state history (x0; training only, in normalized state units): the
+    policy's own history closed loop is not the demo's, and a model that saw only demo histories has never seen
+    where to go from a state off the demo's path. `offset`: the std of one displacement per window and dimension
+    added to every history row (the arm displaced from where the demo was; the target future stays the demo's,
+    so the model learns to return to it); `jitter`: the std of independent noise per row and dimension (what the
+    last-step velocity of a noisy history looks like). 0 = off."""
+
+    offset: float = 0.0
+    jitter: float = 0.0
+
+    def validate(self) -> None:
+        if not (self.offset >= 0 and self.jitter >= 0):
+            raise ConfigError("offset", f"offset and jitter must be >= 0, got {self.offset}, {self.jitter}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.offset > 0 or self.jitter > 0
+
+
+@dataclass(frozen=True)
 class DataConfig:
     path: str = ""  # the dataset HDF5 file
     robomimic: RobomimicKeys | None = None  # for a genuine Robomimic file: which obs keys are what
@@ -52,6 +73,7 @@ class DataConfig:
     max_demos: int | None = None  # use only the first N demos (data-efficiency studies)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
     still: StillConfig = field(default_factory=StillConfig)  # training windows only; validation keeps all
+    history_noise: HistoryNoiseConfig = field(default_factory=HistoryNoiseConfig)  # training windows only
 
     def validate(self) -> None:
         if not 0 <= self.valid_fraction < 1:
@@ -85,6 +107,21 @@ class EMAConfig:
 
 
 @dataclass(frozen=True)
+class DistillConfig:
+    """One-step distillation (train/distill.py): the run trains a student of `teacher` (a Temporal Policy
+    checkpoint or run directory) whose single Euler step reproduces the teacher's `teacher_nfe`-step ODE sample."""
+
+    teacher: str = ""
+    teacher_nfe: int = 10
+
+    def validate(self) -> None:
+        if not self.teacher:
+            raise ConfigError("teacher", "name the teacher checkpoint (or its run directory)")
+        if self.teacher_nfe < 2:
+            raise ConfigError("teacher_nfe", f"must be >= 2 (1 NFE is what the student learns), got {self.teacher_nfe}")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     data: DataConfig = field(default_factory=DataConfig)
     preset: str = "cpu"
@@ -104,6 +141,7 @@ class TrainConfig:
     threads: int | None = None  # torch intra-op threads (None: torch's default)
     dtype: Literal["float32", "float64"] = "float32"  # float64: for numerical checks (e.g. DDP equivalence)
     progress: bool = True
+    distill: DistillConfig | None = None  # set: train a one-step student of a teacher checkpoint (train/distill.py)
 
     def validate(self) -> None:
         if self.preset not in PRESETS:

@@ -38,9 +38,11 @@ from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.sequence_dataset import WindowDataset
 from tp_policy_node.data.task import dataset_task
 from tp_policy_node.data.windows import demo_low_dim, demo_state
+from tp_policy_node.policy.config import PolicyConfig
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.processing import encoder_image_size
 from tp_policy_node.train.config import TrainConfig
+from tp_policy_node.train.distill import TeacherTargets, one_step_targets
 from tp_policy_node.train.distributed import DistContext, all_reduce_mean, barrier, init_distributed
 from tp_policy_node.train.ema import EMA
 from tp_policy_node.train.logs import TrainLog
@@ -51,6 +53,18 @@ from tp_wam_bridge.config_io import ConfigError, save_yaml, to_dict
 def step_seed(seed: int, step: int, stream: int = 0) -> int:
     """A 63-bit seed for the randomness of one step (independent streams per purpose)."""
     return int(np.random.SeedSequence([seed, step, stream]).generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+
+
+def history_perturbation(shape: tuple[int, int, int], offset: float, jitter: float,
+                         generator: torch.Generator) -> torch.Tensor:
+    """(B, H, D) noise for the state histories of a batch (data.history_noise): one offset per window and
+    dimension on every row, plus independent jitter per row."""
+    b, _, d = shape
+    out = offset * torch.randn((b, 1, d), generator=generator) if offset > 0 else torch.zeros((b, 1, d))
+    out = out.expand(shape).clone()
+    if jitter > 0:
+        out += jitter * torch.randn(shape, generator=generator)
+    return out
 
 
 def global_batch_positions(step: int, batch: int, num_samples: int, seed: int) -> np.ndarray:
@@ -149,15 +163,23 @@ class Trainer:
         cfg = self.config
         torch.manual_seed(cfg.seed)
         resume_meta = read_policy_meta(self.resume_from) if self.resume_from else None
+        self.teacher_dir, teacher_meta = None, None
+        if cfg.distill is not None:
+            self.teacher_dir = resolve_checkpoint_dir(cfg.distill.teacher)
+            teacher_meta = read_policy_meta(self.teacher_dir)
+        # A resumed run, and a student, keep the normalizers and the demo split they were made with.
+        inherited = resume_meta or teacher_meta
         with DatasetFile(cfg.data.path) as ds:
             self.layout, self.spec = dataset_layout(ds, cfg.data)
             names = ds.demo_names[: cfg.data.max_demos] if cfg.data.max_demos else list(ds.demo_names)
-            if resume_meta is not None:
-                problems = DataLayout.from_dict(resume_meta["layout"]).mismatch(self.layout)
+            if inherited is not None:
+                origin = self.resume_from if resume_meta is not None else self.teacher_dir
+                problems = DataLayout.from_dict(inherited["layout"]).mismatch(self.layout)
                 if problems:
-                    raise CheckpointError(f"{self.resume_from}: cannot resume on this data: " + "; ".join(problems))
-                train_names = resume_meta["dataset"]["train_demos"]
-                valid_names = resume_meta["dataset"]["valid_demos"]
+                    what = "resume" if resume_meta is not None else "distill this teacher"
+                    raise CheckpointError(f"{origin}: cannot {what} on this data: " + "; ".join(problems))
+                train_names = inherited["dataset"]["train_demos"]
+                valid_names = inherited["dataset"]["valid_demos"]
             else:
                 train_names, valid_names = split_demos(names, ds, cfg.data)
             if not train_names:
@@ -168,9 +190,9 @@ class Trainer:
             train_demos = [ds.load_demo(n, keys) for n in train_names]
             valid_demos = [ds.load_demo(n, keys) for n in valid_names]
         self.train_names, self.valid_names = list(train_names), list(valid_names)
-        if resume_meta is not None:
-            self.state_norm = Normalizer.from_dict(resume_meta["normalizers"]["state"])
-            self.low_norm = Normalizer.from_dict(resume_meta["normalizers"]["low_dim"])
+        if inherited is not None:
+            self.state_norm = Normalizer.from_dict(inherited["normalizers"]["state"])
+            self.low_norm = Normalizer.from_dict(inherited["normalizers"]["low_dim"])
         else:
             self.state_norm = Normalizer.fit(
                 np.concatenate([demo_state(d, self.layout) for d in train_demos]), cfg.data.normalizer,
@@ -189,6 +211,9 @@ class Trainer:
         self.dtype = torch.float64 if cfg.dtype == "float64" else torch.float32
         self.model = PolicyModel(cfg.policy, self.layout).to(self.ctx.device, self.dtype)
         self.param_counts = self.model.parameter_counts()
+        self.teacher_targets: dict[str, TeacherTargets] = {}
+        if teacher_meta is not None:
+            self._setup_student(teacher_meta)
         o = cfg.optim
         # The fused implementation: one kernel for all parameters (measured 3x faster than the default on CPU).
         self.optimizer = torch.optim.AdamW(
@@ -206,6 +231,36 @@ class Trainer:
                                     else None)
             if self.ctx.enabled else None
         )
+
+    def _setup_student(self, teacher_meta: dict) -> None:
+        """Distillation: the student starts from the teacher's weights (same network: anything else but the
+        inference settings is refused, naming both), and each window's target is the teacher's ODE sample."""
+        cfg, path = self.config, self.teacher_dir
+        teacher_cfg = PolicyConfig.from_dict(teacher_meta["policy_config"], source=f"{path}/policy.json")
+        mine, theirs = cfg.policy.to_dict(), teacher_cfg.to_dict()
+        mine.pop("inference"), theirs.pop("inference")
+        if mine != theirs:
+            diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+            raise CheckpointError(
+                f"{path}: the student's policy config differs from the teacher's in {diff} "
+                f"(student {[mine.get(k) for k in diff]} != teacher {[theirs.get(k) for k in diff]})"
+            )
+        teacher = PolicyModel(teacher_cfg, self.layout).to(self.ctx.device, self.dtype)
+        load_state_strict(teacher, read_tensors(path / teacher_meta["weights"]["file"]), str(path))
+        nfe = cfg.distill.teacher_nfe
+        self.teacher_targets["train"] = TeacherTargets(teacher, self.train_set, nfe, self._to_model)
+        if self.valid_set is not None:
+            self.teacher_targets["valid"] = TeacherTargets(teacher, self.valid_set, nfe, self._to_model)
+        if self.resume_from is None:
+            self.model.load_state_dict(teacher.state_dict())
+        self.teacher_record = {"teacher": str(path), "teacher_nfe": nfe, "teacher_step": teacher_meta.get("step")}
+
+    def _distilled(self, split: str, positions: np.ndarray, batch: dict, noise: dict) -> None:
+        """In a distillation run: the batch's x1 becomes the teacher's sample and every lam 0 (one_step_targets)."""
+        targets = self.teacher_targets.get(split)
+        if targets is None:
+            return
+        batch["x1"], noise["lam"] = one_step_targets(batch["x0"], targets(positions).to(batch["x0"]))
 
     def _drop_still_windows(self, dataset: WindowDataset) -> int:
         """Apply data.still to the training windows; returns how many were dropped."""
@@ -237,6 +292,11 @@ class Trainer:
         positions = global_batch_positions(step, cfg.batch_size, len(self.train_set), cfg.seed)
         gen = torch.Generator().manual_seed(step_seed(cfg.seed, step))
         noise = self.model.draw_training_noise(cfg.batch_size, gen)
+        hn = cfg.data.history_noise
+        if hn.enabled:  # its own stream: switching it on leaves every other draw of the step as it was
+            gen = torch.Generator().manual_seed(step_seed(cfg.seed, step, stream=3))
+            shape = (cfg.batch_size, self.model.horizon, self.model.state_dim)
+            noise["history"] = history_perturbation(shape, hn.offset, hn.jitter, gen)
         return positions, noise
 
     def _to_model(self, tree):
@@ -255,6 +315,9 @@ class Trainer:
         shard = self.ctx.shard(cfg.batch_size)
         batch = self._to_model(self.train_set.batch(positions[shard]))
         noise = self._to_model({k: (v[shard] if v is not None else None) for k, v in noise.items()})
+        if "history" in noise:
+            batch["x0"] = batch["x0"] + noise.pop("history")
+        self._distilled("train", positions[shard], batch, noise)
         lr = cfg.optim.lr * cosine_with_warmup(step, cfg.steps, cfg.optim.warmup_steps)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
@@ -290,15 +353,20 @@ class Trainer:
             gen = torch.Generator().manual_seed(step_seed(cfg.seed, i, stream=7))
             noise = model.draw_training_noise(len(pos), gen)
             noise["crop"] = None  # centre crop, as at inference
-            losses.append(float(model(self._to_model(self.valid_set.batch(pos)), self._to_model(noise))))
+            batch, noise = self._to_model(self.valid_set.batch(pos)), self._to_model(noise)
+            self._distilled("valid", pos, batch, noise)
+            losses.append(float(model(batch, noise)))
         return float(np.mean(losses))
 
     # ------------------------------------------------------------------ checkpoints
     def policy_meta(self, step: int) -> dict:
         cfg = self.config
+        policy_config = cfg.policy.to_dict()
+        if self.teacher_targets and policy_config["inference"]["nfe"] is None:
+            policy_config["inference"]["nfe"] = 1  # a student is made to run at one NFE
         return {
             "method": self.model.method.to_dict(),
-            "policy_config": cfg.policy.to_dict(),
+            "policy_config": policy_config,
             "layout": self.layout.to_dict(),
             "cell_spec": self.spec.to_dict() if self.spec is not None else None,
             "task": self.task,  # the simulated cell's task of the demos (None: unknown, e.g. real recordings)
@@ -314,6 +382,7 @@ class Trainer:
                 "still_windows_dropped": self.still_dropped,
             },
             "train": {"preset": cfg.preset, "seed": cfg.seed, "batch_size": cfg.batch_size, "steps": cfg.steps},
+            **({"distilled": self.teacher_record} if self.teacher_targets else {}),
         }
 
     def save_checkpoint(self, step: int) -> Path:
