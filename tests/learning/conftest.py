@@ -75,6 +75,20 @@ def tiny_config(path, method: str = "temporal", steps: int = 6, **over):
     return build_train_config(user)
 
 
+TOY_MODE = 0.6
+
+
+def toy_two_modes(n: int, gen):
+    """x1 = x0 + (+TOY_MODE or -TOY_MODE) on one axis (+ taken 65 %), the source x0 a point per sample: one Euler
+    step of a drift fitted to it returns the conditional mean 0.3 TOY_MODE, the many-step ODE ends on a mode."""
+    import torch
+
+    x0 = torch.randn(n, 1, 2, generator=gen)
+    sign = (torch.rand(n, 1, 1, generator=gen) < 0.65).float() * 2 - 1
+    x1 = x0 + TOY_MODE * sign * torch.tensor([1.0, 0.0]) + 0.02 * torch.randn(n, 1, 2, generator=gen)
+    return x0, x1
+
+
 @pytest.fixture()
 def tiny_dataset(tmp_path, sim_spec_dict):
     spec = tiny_spec(sim_spec_dict)
@@ -87,7 +101,8 @@ def learn():
     from types import SimpleNamespace
 
     return SimpleNamespace(
-        tiny_spec=tiny_spec, demo_arrays=demo_arrays, write_dataset=write_dataset, tiny_config=tiny_config
+        tiny_spec=tiny_spec, demo_arrays=demo_arrays, write_dataset=write_dataset, tiny_config=tiny_config,
+        toy_two_modes=toy_two_modes, toy_mode=TOY_MODE,
     )
 
 

@@ -19,16 +19,6 @@ from tp_policy_node.models.film_mlp import FiLMMLP
 from tp_policy_node.train.distill import one_step_targets
 from tp_wam_bridge.config_io import ConfigError
 
-MODE = 0.6
-
-
-def toy_pairs(n: int, gen: torch.Generator):
-    """x1 = x0 + (+MODE or -MODE) on one axis (+ taken 65 %), the source x0 a point per sample."""
-    x0 = torch.randn(n, 1, 2, generator=gen)
-    sign = (torch.rand(n, 1, 1, generator=gen) < 0.65).float() * 2 - 1
-    x1 = x0 + MODE * sign * torch.tensor([1.0, 0.0]) + 0.02 * torch.randn(n, 1, 2, generator=gen)
-    return x0, x1
-
 
 def fit(net, method, pairs, steps: int, lr: float, seed: int):
     """Eq. 3 on the (x0, x1, lam) that `pairs(n, gen)` gives (lam None: drawn; the distillation pairs: all 0)."""
@@ -71,8 +61,9 @@ def test_the_distillation_loss_is_eq3_at_the_source():
     assert torch.all(ex.time == 0)
 
 
-def test_the_student_steps_once_where_the_teacher_integrates():
+def test_the_student_steps_once_where_the_teacher_integrates(learn):
     torch.manual_seed(0)
+    toy_pairs, MODE = learn.toy_two_modes, learn.toy_mode
     method = make_method("temporal", eps=0.1)
     teacher = fit(FiLMMLP(1, 2, source_dim=2, width=128, blocks=2), method,
                   lambda n, g: (*toy_pairs(n, g), None), steps=1000, lr=2e-3, seed=1)

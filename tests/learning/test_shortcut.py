@@ -73,19 +73,10 @@ def test_training_rows_sit_on_their_jump_grid():
         make_method("temporal", shortcut_levels=-1)
 
 
-MODE = 0.6
 STEPS = 1500
 
 
-def toy_pairs(n: int, gen: torch.Generator):
-    """x1 = x0 + (+MODE or -MODE) on one axis (+ taken 65 %), the source x0 a point per sample."""
-    x0 = torch.randn(n, 1, 2, generator=gen)
-    sign = (torch.rand(n, 1, 1, generator=gen) < 0.65).float() * 2 - 1
-    x1 = x0 + MODE * sign * torch.tensor([1.0, 0.0]) + 0.02 * torch.randn(n, 1, 2, generator=gen)
-    return x0, x1
-
-
-def train_toy(shortcut_levels: int) -> tuple[FiLMMLP, object]:
+def train_toy(toy_pairs, shortcut_levels: int) -> tuple[FiLMMLP, object]:
     torch.manual_seed(0)
     method = make_method("temporal", eps=0.1, shortcut_levels=shortcut_levels)
     net = FiLMMLP(1, 2, source_dim=2, width=128, blocks=2, step_embedding=method.jumps)
@@ -110,9 +101,9 @@ def train_toy(shortcut_levels: int) -> tuple[FiLMMLP, object]:
     return net.eval(), method
 
 
-def one_and_many_steps(levels: int) -> tuple[torch.Tensor, torch.Tensor]:
+def one_and_many_steps(toy_pairs, levels: int) -> tuple[torch.Tensor, torch.Tensor]:
     """x1 - x0 of 1-NFE and 32-NFE ODE samples from 256 fixed sources, for a toy network trained with `levels`."""
-    net, method = train_toy(shortcut_levels=levels)
+    net, method = train_toy(toy_pairs, shortcut_levels=levels)
     x0 = torch.randn(256, 1, 2, generator=torch.Generator().manual_seed(5))
 
     def field(x, lam, step=0.0):
@@ -123,14 +114,15 @@ def one_and_many_steps(levels: int) -> tuple[torch.Tensor, torch.Tensor]:
         return method.sample(field, x0, nfe=1).sample - x0, method.sample(field, x0, nfe=32).sample - x0
 
 
-def test_one_jump_follows_the_ode_not_the_conditional_mean():
+def test_one_jump_follows_the_ode_not_the_conditional_mean(learn):
     # The plain drift: the ODE from a point ends on one of the modes (+-MODE), one Euler step returns the
     # conditional mean 0.65 MODE - 0.35 MODE = 0.3 MODE, between the modes, where no demo ever went.
-    plain_one, plain_ode = one_and_many_steps(levels=0)
+    MODE = learn.toy_mode
+    plain_one, plain_ode = one_and_many_steps(learn.toy_two_modes, levels=0)
     assert plain_ode[..., 0].abs().median() > 0.8 * MODE
     assert (plain_one[..., 0] - 0.3 * MODE).abs().median() < 0.1
     # Shortcut-trained: one jump lands where the 32-step ODE does.
-    one, ode = one_and_many_steps(levels=3)
+    one, ode = one_and_many_steps(learn.toy_two_modes, levels=3)
     assert ode[..., 0].abs().median() > 0.8 * MODE
     assert (one - ode).norm(dim=-1).median() < 0.25 * (plain_one - plain_ode).norm(dim=-1).median()
 
