@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 import yaml
@@ -56,6 +57,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def overrides_from(args: argparse.Namespace) -> dict:
     over: dict = {}
     simple = {"data.path": args.data, "preset": args.preset, "policy.method.name": args.method,
@@ -71,11 +75,8 @@ def overrides_from(args: argparse.Namespace) -> dict:
             raise ConfigError(item, "--set expects KEY=VALUE")
         key, text = item.split("=", 1)
         value = yaml.safe_load(text)
-        if isinstance(value, str):
-            try:  # YAML 1.1 reads 3e-4 (no dot) as a string; a number is what the user meant
-                value = float(value) if value.strip().lower() not in ("nan", "inf", "-inf", "infinity") else value
-            except ValueError:
-                pass
+        if isinstance(value, str) and EXPONENT_NUMBER.fullmatch(value.strip()):
+            value = float(value)  # YAML 1.1 reads 3e-4 (no dot) as a string; a number is what the user meant
         set_dotted(over, key.strip(), value)
     return over
 
