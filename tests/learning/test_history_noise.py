@@ -29,7 +29,8 @@ def test_training_sees_the_displaced_history_and_validation_the_clean_one(tmp_pa
     policy = {"method": {"name": "temporal", "eps": 0.1, "source": "aligned"}, "network": "film_mlp",
               "film_mlp": {"width": 32, "blocks": 2, "time_embed_dim": 16}}
     noisy_cfg = {"path": str(path), "valid_fraction": 0.25, "history_noise": {"offset": 0.2, "jitter": 0.05}}
-    clean = Trainer(learn.tiny_config(path, policy=policy), tmp_path / "clean")
+    clean_cfg = {**noisy_cfg, "history_noise": {"offset": 0.0, "jitter": 0.0}}  # the cpu preset's is on
+    clean = Trainer(learn.tiny_config(path, policy=policy, data=clean_cfg), tmp_path / "clean")
     noisy = Trainer(learn.tiny_config(path, policy=policy, data=noisy_cfg), tmp_path / "noisy")
     pos_c, noise_c = clean._global_noise(2)
     pos_n, noise_n = noisy._global_noise(2)

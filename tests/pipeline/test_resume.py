@@ -127,6 +127,21 @@ def test_changed_training_settings_redo_training_and_evaluation_only(quick_run, 
     assert any("settings changed" in m for m in messages)
 
 
+def test_a_changed_preset_recipe_redoes_its_training(quick_run, tmp_path, monkeypatch):
+    """The train stage's fingerprint holds the preset's values, not only its name: a library whose cpu preset
+    trains differently retrains a finished run (here: another history augmentation in PRESET_TRAINING)."""
+    from tp_policy_node.train import config as train_config
+
+    out = copy_run(quick_run[0], tmp_path / "run")
+    cfg = quick_config()
+    recipe = dict(train_config.PRESET_TRAINING["cpu"], data={"history_noise": {"offset": 0.3, "jitter": 0.0}})
+    monkeypatch.setitem(train_config.PRESET_TRAINING, "cpu", recipe)
+    job = MainJob(cfg, out, echo=quiet)
+    jobs = job.plan()
+    assert names(jobs) == [*(f"train_{m}" for m in cfg.training.methods), *(f"eval_{r.name}" for r in cfg.runs)]
+    assert job.skipped == ["demos", "dataset", "eval_demo_replay"]
+
+
 def test_plan_only_changes_nothing(quick_run, tmp_path, tool):
     out = copy_run(quick_run[0], tmp_path / "run")
     (out / "stages" / "train_ddpm.json").unlink()

@@ -24,6 +24,7 @@ from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
 from tp_policy_node.pipeline.jobs import Job, run_jobs
 from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
+from tp_policy_node.train.config import preset_dict
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import atomic_write_text, read_mapping, save_json, save_yaml, to_dict
 from tp_wam_bridge.control.config import BridgeConfig
@@ -166,8 +167,9 @@ class StageGraph:
     def training(self, name: str, dataset_stage: str, method: str, cfg: TrainingConfig, run_dir: Path,
                  extra: dict | None = None) -> Stage:
         overrides = {**cfg.overrides(method), **(extra or {})}
-        fp = fingerprint("train", self.fp(dataset_stage), method, cfg.preset, cfg.steps, cfg.batch_size, cfg.seed,
-                         cfg.time_limit_s, overrides)
+        # The preset's own values too: a preset whose recipe changed retrains (train.config.preset_dict).
+        fp = fingerprint("train", self.fp(dataset_stage), method, cfg.preset, preset_dict(cfg.preset, method),
+                         cfg.steps, cfg.batch_size, cfg.seed, cfg.time_limit_s, overrides)
         data = self.stages[dataset_stage].artifact
 
         threads = min(cfg.threads, self.cores)

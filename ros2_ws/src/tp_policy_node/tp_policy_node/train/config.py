@@ -153,8 +153,10 @@ class TrainConfig:
 
 # Training defaults per preset (the networks come from policy.config.preset).
 PRESET_TRAINING = {
+    # History augmentation (data.history_noise) on `place`, the main job's data and 3000 x 256: offset 0 / 0.025 /
+    # 0.05 / 0.1 placed 24 / 27 / 25 / 22 of 30 at 10 NFE; every augmented run grasped in 30 of 30 (docs/results.md).
     "cpu": {"batch_size": 64, "steps": 1500, "optim": {"lr": 1e-3, "warmup_steps": 100}, "val_every": 250,
-            "ckpt_every": 500},
+            "ckpt_every": 500, "data": {"history_noise": {"offset": 0.025, "jitter": 0.005}}},
     "paper": {"batch_size": 128, "steps": 100_000, "optim": {"lr": 1e-4, "warmup_steps": 500}, "val_every": 2000,
               "ckpt_every": 5000},
     "dp": {"batch_size": 128, "steps": 100_000, "optim": {"lr": 1e-4, "warmup_steps": 500}, "val_every": 2000,
