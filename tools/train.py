@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 
 import yaml
@@ -30,7 +29,7 @@ from tp_policy_node.data.dataset_file import DatasetError
 from tp_policy_node.train.config import load_train_config, set_dotted
 from tp_policy_node.train.distributed import init_distributed, shutdown
 from tp_policy_node.train.trainer import Trainer
-from tp_wam_bridge.config_io import ConfigError, to_dict
+from tp_wam_bridge.config_io import ConfigError, parse_yaml, to_dict
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -57,9 +56,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
-
-
 def overrides_from(args: argparse.Namespace) -> dict:
     over: dict = {}
     simple = {"data.path": args.data, "preset": args.preset, "policy.method.name": args.method,
@@ -74,10 +70,7 @@ def overrides_from(args: argparse.Namespace) -> dict:
         if "=" not in item:
             raise ConfigError(item, "--set expects KEY=VALUE")
         key, text = item.split("=", 1)
-        value = yaml.safe_load(text)
-        if isinstance(value, str) and EXPONENT_NUMBER.fullmatch(value.strip()):
-            value = float(value)  # YAML 1.1 reads 3e-4 (no dot) as a string; a number is what the user meant
-        set_dotted(over, key.strip(), value)
+        set_dotted(over, key.strip(), parse_yaml(text))
     return over
 
 

@@ -55,3 +55,5 @@ def test_training_sees_the_displaced_history_and_validation_the_clean_one(tmp_pa
 
     with pytest.raises(ConfigError, match="history_noise.offset"):
         learn.tiny_config(path, policy=policy, data={**noisy_cfg, "history_noise": {"offset": -1.0}})
+    with pytest.raises(ConfigError, match="history_noise.jitter: must be >= 0"):
+        learn.tiny_config(path, policy=policy, data={**noisy_cfg, "history_noise": {"jitter": -0.1}})

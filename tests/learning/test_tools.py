@@ -31,6 +31,11 @@ def test_train_set_reads_exponent_numbers_and_nested_config_errors(tmp_path):
                    "--set", "optim.lr=3e-4", "--set", "distill.teacher=some/run")
     assert out.returncode == 0, out.stderr
     assert "lr: 0.0003" in out.stdout and "teacher: some/run" in out.stdout
+    (tmp_path / "t.yaml").write_text("optim: {lr: 1e-3, weight_decay: 2.5E-6}\nsteps: 40\n")  # YAML files too
+    out = run_tool(TOOLS / "train.py", "--out", tmp_path / "r", "--data", tmp_path / "d.hdf5", "--print-config",
+                   "--config", tmp_path / "t.yaml")
+    assert out.returncode == 0, out.stderr
+    assert "lr: 0.001" in out.stdout and "weight_decay: 2.5e-06" in out.stdout and "steps: 40" in out.stdout
     bad = run_tool(TOOLS / "train.py", "--out", tmp_path / "r", "--data", tmp_path / "d.hdf5", "--print-config",
                    "--set", "distill.teacher=some/run", "--set", "distill.teacher_nfe=1")
     assert bad.returncode == 2 and "distill.teacher_nfe: must be >= 2" in bad.stderr

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import tempfile
 import types
 import typing
@@ -167,6 +168,23 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+class ConfigLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: YAML 1.1 (PyYAML) needs a dot before the exponent and reads
+    `3e-4` or `1e3` as strings, which a config's float fields would then refuse."""
+
+
+ConfigLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def parse_yaml(text: str):
+    """YAML text -> Python data (safe: no objects are built), with YAML 1.2's exponent floats (ConfigLoader)."""
+    return yaml.load(text, Loader=ConfigLoader)  # noqa: S506 - ConfigLoader is a SafeLoader
+
+
 def read_mapping(path: str | os.PathLike) -> dict:
     """Read a YAML (or JSON, a subset of YAML) file into a mapping, with the file named in any error."""
     path = Path(path)
@@ -175,7 +193,7 @@ def read_mapping(path: str | os.PathLike) -> dict:
     except OSError as exc:
         raise ConfigError("", f"cannot read file: {exc.strerror}", str(path)) from None
     try:
-        data = yaml.safe_load(text)
+        data = parse_yaml(text)
     except yaml.YAMLError as exc:
         raise ConfigError("", f"not valid YAML: {exc}", str(path)) from None
     if not isinstance(data, dict):

@@ -55,8 +55,9 @@ class HistoryNoiseConfig:
     jitter: float = 0.0
 
     def validate(self) -> None:
-        if not (self.offset >= 0 and self.jitter >= 0):
-            raise ConfigError("offset", f"offset and jitter must be >= 0, got {self.offset}, {self.jitter}")
+        for key in ("offset", "jitter"):
+            if not getattr(self, key) >= 0:
+                raise ConfigError(key, f"must be >= 0, got {getattr(self, key)}")
 
     @property
     def enabled(self) -> bool:
