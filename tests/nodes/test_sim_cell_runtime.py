@@ -37,13 +37,15 @@ def test_the_bridge_runs_against_the_simulated_cell_over_udp(sim_spec):
         loop = ControlLoop(setup.backend, core, core.period_s)
         loop.start()
         linked = wait_until(lambda: core.mode == Mode.TELEOP, 3.0)
-        time.sleep(0.5)
+        # wait for the work, not for a fixed time: a busy 2-core CI machine ran 89 cycles in 0.5 s once
+        ran = wait_until(lambda: loop.cycles > 100 and runtime.server.counters.commands > 100
+                         and min(sum(f[0] == cam for f in frames) for cam in ("front", "wrist")) >= 10, 20.0)
         loop.stop()
     finally:
         runtime.stop()
         setup.close()
     assert linked and core.arbitration_state().leader_linked
-    assert loop.cycles > 100 and runtime.server.counters.commands > 100
+    assert ran, (loop.cycles, runtime.server.counters.commands, len(frames))
     for cam in ("front", "wrist"):
         mine = [f for f in frames if f[0] == cam]
         assert len(mine) >= 10 and mine[0][2] == (240, 320, 3)
