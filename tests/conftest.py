@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import time
 
 import pytest
 
@@ -26,3 +27,17 @@ def typestore():
     from tp_wam_bridge.msgs.typestore import jazzy_typestore
 
     return jazzy_typestore()
+
+
+def _wait_until(predicate, timeout_s: float) -> bool:
+    """Poll `predicate` until it holds or `timeout_s` passes; real-time tests wait for the work, never for a fixed
+    time (the shared 2-core CI machines run a 500 Hz loop at a fraction of its rate now and then)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not predicate():
+        time.sleep(0.01)
+    return bool(predicate())
+
+
+@pytest.fixture(scope="session")
+def wait_until():
+    return _wait_until

@@ -144,7 +144,7 @@ def test_client_keeps_the_newest_state():
         fake_server.close()
 
 
-def test_bridge_over_udp_teleop_and_server_loss(cell, sim_spec):
+def test_bridge_over_udp_teleop_and_server_loss(cell, sim_spec, wait_until):
     """Real time, real sockets: the operator's push on the leader moves the follower through the UDP path;
     when the server dies the bridge sees a stale follower and holds."""
     push = np.zeros(7)
@@ -156,20 +156,20 @@ def test_bridge_over_udp_teleop_and_server_loss(cell, sim_spec):
     try:
         backend.open()
         loop.start()
-        time.sleep(0.4)
-        assert core.mode == Mode.TELEOP, core.arbitration_state().reason
+        assert wait_until(lambda: core.mode == Mode.TELEOP, 5.0), core.arbitration_state().reason
         q_start = cell.follower.q.copy()
         push[0] = 4.0
-        time.sleep(0.6)
+        wait_until(lambda: cell.follower.q[0] - q_start[0] > 0.06, 5.0)  # ~0.6 s on an idle machine
         push[0] = 0.0
-        time.sleep(0.3)
+        wait_until(lambda: abs(cell.follower.q[0] - cell.leader.q[0]) < 0.01, 3.0)
         assert loop.error is None
         moved = cell.follower.q[0] - q_start[0]
         assert moved > 0.05, f"the follower did not follow the leader over UDP (moved {moved:.3f} rad)"
         assert abs(cell.follower.q[0] - cell.leader.q[0]) < 0.03
-        assert backend.counters.dropped_bad == 0 and backend.counters.accepted > 300
+        assert wait_until(lambda: backend.counters.accepted > 300, 5.0), backend.counters
+        assert backend.counters.dropped_bad == 0
         server.stop()  # the real-time server goes away
-        time.sleep(0.25)
+        wait_until(lambda: core.status().mode == Mode.HOLD and not core.status().follower_fresh, 3.0)
         status = core.status()
         assert status.mode == Mode.HOLD and not status.leader_linked and not status.follower_fresh
     finally:

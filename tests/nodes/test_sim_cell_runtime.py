@@ -16,14 +16,7 @@ from tp_wam_bridge.serve.params import params_from_values
 from tp_wam_bridge.serve.sim_cell import LeaderTrack, SimCellNodeParams, SimCellRuntime
 
 
-def wait_until(predicate, timeout_s):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and not predicate():
-        time.sleep(0.01)
-    return predicate()
-
-
-def test_the_bridge_runs_against_the_simulated_cell_over_udp(sim_spec):
+def test_the_bridge_runs_against_the_simulated_cell_over_udp(sim_spec, wait_until):
     frames = []
     runtime = SimCellRuntime(params_from_values(SimCellNodeParams, {"port": 0}), sim_spec,
                              on_image=lambda cam, stamp, rgb: frames.append((cam, stamp, rgb.shape)))
@@ -68,7 +61,7 @@ def test_sim_clock_runs_at_the_real_time_factor_and_ticks_clock(sim_spec):
     assert all(b - a == pytest.approx(0.01, abs=0.0025) for a, b in zip(ticks, ticks[1:]))
 
 
-def test_follow_clock_with_a_recorded_leader(sim_spec):
+def test_follow_clock_with_a_recorded_leader(sim_spec, wait_until):
     T0 = 5000.0
     clock = {"now": 0.0}
     p = params_from_values(SimCellNodeParams, {"port": 0, "clock": "follow", "leader": "recorded",
