@@ -41,3 +41,21 @@ def _wait_until(predicate, timeout_s: float) -> bool:
 @pytest.fixture(scope="session")
 def wait_until():
     return _wait_until
+
+
+# With pytest-xdist (`pytest -n 2 --dist loadgroup`, the README's test command) each test file runs on one worker,
+# so its module fixtures are built once; the files that share the quick main job (93 s) go to the same worker so
+# it is built once too. Without xdist the markers do nothing.
+SHARED_SESSION_FIXTURES = ("quick_run",)
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist's own hook, which reads the groups
+def pytest_collection_modifyitems(config, items):
+    group_of_file: dict[str, str] = {}
+    for item in items:
+        path = item.nodeid.split("::", 1)[0]
+        shared = [name for name in SHARED_SESSION_FIXTURES if name in getattr(item, "fixturenames", ())]
+        if shared or path not in group_of_file:
+            group_of_file[path] = shared[0] if shared else path
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(group_of_file[item.nodeid.split("::", 1)[0]]))

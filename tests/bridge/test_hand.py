@@ -128,17 +128,18 @@ def test_driver_never_blocks_the_loop_and_tracks_the_hand():
         while not driver.status().connected and time.monotonic() < deadline:
             time.sleep(0.01)
         assert driver.status().connected
-        worst = 0.0
+        waits = []
         t_end = time.monotonic() + 0.6
         while time.monotonic() < t_end:  # a 500 Hz loop
             t0 = time.perf_counter()
             driver.command_velocity(HandCommandData(0.0, 0.3, 1.0))
             driver.state()
-            worst = max(worst, time.perf_counter() - t0)
+            waits.append(time.perf_counter() - t0)
             time.sleep(0.002)
-        # One exchange takes ~15 ms on the line; the loop's calls must not wait for it (a shared, busy
-        # machine can still preempt a call for a few ms).
-        assert worst < 0.005, f"the loop waited {worst * 1e3:.2f} ms on the hand"
+        # One exchange takes ~15 ms on the line; a loop that waited for it would wait on most calls. A shared,
+        # busy machine still preempts a call now and then, so the test reads the typical wait, not the worst.
+        p90 = float(np.percentile(waits, 90))
+        assert p90 < 0.005 and len(waits) >= 10, f"the loop waited {p90 * 1e3:.2f} ms (90th percentile) on the hand"
         st = driver.state()
         assert st is not None and driver.status().exchanges > 10
         assert time.time() - st.stamp_s < 0.1

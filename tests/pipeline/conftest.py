@@ -28,7 +28,7 @@ def quick_run(tmp_path_factory):
     """(output folder, completed process, wall seconds) of one quick main job."""
     out = tmp_path_factory.mktemp("main_job") / "quick"
     t0 = time.perf_counter()
-    proc = run_tool("demo.py", "--quick", "--out", str(out), timeout=200.0)
+    proc = run_tool("demo.py", "--quick", "--out", str(out), timeout=600.0)  # a hang guard, not a speed test
     wall = time.perf_counter() - t0
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return out, proc, wall

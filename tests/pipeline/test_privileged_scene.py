@@ -267,7 +267,7 @@ def test_quick_main_job_runs_end_to_end_on_the_privileged_spec(tool, tmp_path):
     cfg = tmp_path / "privileged.yaml"
     cfg.write_text(QUICK_PRIVILEGED)
     out = tmp_path / "quick_priv"
-    proc = tool("demo.py", "--quick", "--task", "lift", "--config", str(cfg), "--out", str(out), timeout=170.0)
+    proc = tool("demo.py", "--quick", "--task", "lift", "--config", str(cfg), "--out", str(out), timeout=600.0)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     report = (out / "report" / "report.md").read_text()
     assert "Observation: `privileged (state only)` (cell spec `cell_sim_privileged`)" in report
