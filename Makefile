@@ -23,7 +23,7 @@ lint: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m pytest tests
+	$(PY) -m pytest -n auto --dist loadgroup tests
 
 clean-venv:
 	rm -rf $(VENV)
