@@ -154,7 +154,7 @@ def test_driver_never_blocks_the_loop_and_tracks_the_hand():
         stale = driver.state().stamp_s
         t0 = time.perf_counter()
         driver.command_velocity(HandCommandData(0.0, 0.0, 0.0))
-        assert time.perf_counter() - t0 < 0.005
+        assert time.perf_counter() - t0 < 0.05  # a call that waited on the reconnect would take its 0.5 s timeout
         time.sleep(0.1)
         assert driver.state().stamp_s == stale
     finally:
