@@ -43,7 +43,7 @@ def wait_until():
     return _wait_until
 
 
-# With pytest-xdist (`pytest -n 2 --dist loadgroup`, the README's test command) each test file runs on one worker,
+# With pytest-xdist (`pytest -n auto --dist loadgroup`, what `make test` runs) each test file runs on one worker,
 # so its module fixtures are built once; the files that share the quick main job (93 s) go to the same worker so
 # it is built once too. Without xdist the markers do nothing.
 SHARED_SESSION_FIXTURES = ("quick_run",)

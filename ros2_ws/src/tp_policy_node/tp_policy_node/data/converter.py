@@ -508,8 +508,9 @@ def convert_bags(
     writer = None
     try:
         if workers > 1 and len(tasks) > 1:
-            method = "fork" if sys.platform.startswith("linux") else "spawn"
-            pool = multiprocessing.get_context(method).Pool(min(workers, len(tasks)), initializer=_worker_init)
+            # spawn, never fork: a fork of a process whose threads hold locks (OpenCV's pool, a test runner's
+            # I/O thread) can hang in the child; it did, in cv2.setNumThreads, under pytest-xdist.
+            pool = multiprocessing.get_context("spawn").Pool(min(workers, len(tasks)), initializer=_worker_init)
             results = pool.imap(_task, tasks)
         else:
             results = map(_task, tasks)
