@@ -29,12 +29,13 @@ def typestore():
     return jazzy_typestore()
 
 
-def _wait_until(predicate, timeout_s: float) -> bool:
-    """Poll `predicate` until it holds or `timeout_s` passes; real-time tests wait for the work, never for a fixed
-    time (the shared 2-core CI machines run a 500 Hz loop at a fraction of its rate now and then)."""
+def _wait_until(predicate, timeout_s: float = 10.0, period_s: float = 0.01) -> bool:
+    """Poll `predicate` until it holds or `timeout_s` passes; returns its last value. Real-time tests wait for the
+    work, never for a fixed time (the shared 2-core CI machines run a 500 Hz loop at a fraction of its rate now and
+    then). The ROS tests use it too (tests/ros/conftest.py `waiter`)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end and not predicate():
-        time.sleep(0.01)
+        time.sleep(period_s)
     return bool(predicate())
 
 

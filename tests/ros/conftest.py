@@ -77,19 +77,10 @@ def spinner(ros_context):
     s.close()
 
 
-def wait_for(predicate, timeout_s: float = 10.0, period_s: float = 0.02) -> bool:
-    """Poll `predicate` until it is true or `timeout_s` passes; returns its last value."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(period_s)
-    return bool(predicate())
-
-
 @pytest.fixture()
-def waiter():
-    return wait_for
+def waiter(wait_until):
+    """The suite's poll-until helper (tests/conftest.py), polling every 20 ms as these tests always did."""
+    return lambda predicate, timeout_s=10.0: wait_until(predicate, timeout_s, 0.02)
 
 
 def write_tiny_checkpoint(path, spec, seed: int = 0):
