@@ -80,7 +80,7 @@ def spinner(ros_context):
 @pytest.fixture()
 def waiter(wait_until):
     """The suite's poll-until helper (tests/conftest.py), polling every 20 ms as these tests always did."""
-    return lambda predicate, timeout_s=10.0: wait_until(predicate, timeout_s, 0.02)
+    return lambda predicate, timeout_s=10.0, period_s=0.02: wait_until(predicate, timeout_s, period_s)
 
 
 def write_tiny_checkpoint(path, spec, seed: int = 0):
