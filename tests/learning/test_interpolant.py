@@ -21,6 +21,8 @@ from tp_policy_node.generative.temporal import (
     modified_drift_scaled,
     score_from_drift,
 )
+from tp_policy_node.policy.config import MethodConfig
+from tp_wam_bridge.config_io import ConfigError
 
 EPS = 0.8
 SIGMA = 0.5
@@ -235,3 +237,27 @@ def test_time_aligned_source_puts_each_row_at_its_target_time():
     torch.testing.assert_close(time_aligned_source(rest, w.shift), rest)
     with pytest.raises(ValueError, match="unknown source"):
         TemporalInterpolant(source="shifted")
+
+
+def test_lambda_zero_fraction_trains_that_share_of_rows_on_the_source():
+    shape = (16, 3)
+    plain = TemporalInterpolant(eps=EPS)
+    at_source = TemporalInterpolant(eps=EPS, lambda_zero_fraction=0.25)
+    a = plain.draw_training_noise(4000, shape, torch.Generator().manual_seed(3))
+    b = at_source.draw_training_noise(4000, shape, torch.Generator().manual_seed(3))
+    zero = b["lam"] == 0
+    assert 0.2 < float(zero.float().mean()) < 0.3  # ~25 % at lam = 0 (U(0, 1) alone: none)
+    assert not bool((a["lam"] == 0).any())
+    # Switched on, the other draws of the step are the same; the rows not moved keep their lam.
+    assert torch.equal(a["z"], b["z"]) and torch.equal(a["lam"][~zero], b["lam"][~zero])
+    # A row at lam = 0 is the source itself, regressed onto x1 - x0 (the one-step chunk's target).
+    x0, x1 = torch.randn(4000, *shape, dtype=torch.float64), torch.randn(4000, *shape, dtype=torch.float64)
+    ex = at_source.training_example(x0, x1, b)
+    torch.testing.assert_close(ex.sample[zero], x0[zero])
+    torch.testing.assert_close(ex.target[zero], (x1 - x0)[zero])
+    assert at_source.to_dict()["lambda_zero_fraction"] == 0.25 and "lambda_zero_fraction" not in plain.to_dict()
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="lambda_zero_fraction"):
+            TemporalInterpolant(lambda_zero_fraction=bad)
+        with pytest.raises(ConfigError, match="lambda_zero_fraction"):
+            MethodConfig(lambda_zero_fraction=bad).validate()

@@ -157,6 +157,7 @@ class TemporalInterpolant(GenerativeMethod):
         shift_steps: int = 0,
         shortcut_levels: int = 0,
         shortcut_fraction: float = 0.25,
+        lambda_zero_fraction: float = 0.0,
     ):
         if not eps >= 0 or not math.isfinite(eps):
             raise ValueError(f"temporal: eps must be a finite number >= 0, got {eps}")
@@ -166,7 +167,10 @@ class TemporalInterpolant(GenerativeMethod):
             raise ValueError(f"temporal: shortcut_levels must be an integer in 0..8, got {shortcut_levels!r}")
         if shortcut_levels and not 0.0 < shortcut_fraction < 1.0:
             raise ValueError(f"temporal: shortcut_fraction must lie in (0, 1), got {shortcut_fraction}")
+        if not 0.0 <= lambda_zero_fraction < 1.0:
+            raise ValueError(f"temporal: lambda_zero_fraction must lie in [0, 1), got {lambda_zero_fraction}")
         self.eps = float(eps)
+        self.lambda_zero_fraction = float(lambda_zero_fraction)
         self.source_kind = source
         self.shift_steps = int(shift_steps)
         self.shortcut_levels = shortcut_levels
@@ -181,6 +185,8 @@ class TemporalInterpolant(GenerativeMethod):
         out = {"name": self.name, "eps": self.eps, "source": self.source_kind, "shift_steps": self.shift_steps}
         if self.jumps:
             out.update(shortcut_levels=self.shortcut_levels, shortcut_fraction=self.shortcut_fraction)
+        if self.lambda_zero_fraction:
+            out["lambda_zero_fraction"] = self.lambda_zero_fraction
         return out
 
     def jump_size(self, nfe: int) -> float | None:
@@ -204,6 +210,9 @@ class TemporalInterpolant(GenerativeMethod):
         if self.jumps:
             noise["level"] = torch.randint(0, self.shortcut_levels, (batch,), generator=generator)
             noise["bootstrap"] = torch.rand(batch, generator=generator) < self.shortcut_fraction
+        if self.lambda_zero_fraction:  # drawn last: switched off, every other draw of the step is as it was
+            at_source = torch.rand(batch, generator=generator) < self.lambda_zero_fraction
+            noise["lam"] = torch.where(at_source, torch.zeros_like(noise["lam"]), noise["lam"])
         return noise
 
     def training_example(self, x0: torch.Tensor, x1: torch.Tensor, noise: dict) -> TrainingExample:

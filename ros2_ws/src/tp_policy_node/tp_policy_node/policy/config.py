@@ -39,6 +39,10 @@ class MethodConfig:
     # sampler takes them at NFE = 1, 2, .., 2^(levels - 1). 0 = off (the paper's plain drift).
     shortcut_levels: int = 0
     shortcut_fraction: float = 0.25
+    # Temporal Policy only, beyond the paper (which draws lam ~ U(0, 1)): this fraction of each batch is trained at
+    # lam = 0 exactly, where x_lam is the source and the target is x1 - x0: the one Euler step a 1-NFE policy takes,
+    # which U(0, 1) trains only through its neighbours. 0 = off.
+    lambda_zero_fraction: float = 0.0
 
     def validate(self) -> None:
         if self.eps < 0:
@@ -48,6 +52,8 @@ class MethodConfig:
             raise ConfigError("shortcut_levels", f"must be an integer in 0..8, got {self.shortcut_levels!r}")
         if not 0.0 < self.shortcut_fraction < 1.0:
             raise ConfigError("shortcut_fraction", f"must lie in (0, 1), got {self.shortcut_fraction}")
+        if not 0.0 <= self.lambda_zero_fraction < 1.0:
+            raise ConfigError("lambda_zero_fraction", f"must lie in [0, 1), got {self.lambda_zero_fraction}")
         if self.ddpm_train_steps < 1:
             raise ConfigError("ddpm_train_steps", f"must be >= 1, got {self.ddpm_train_steps}")
 

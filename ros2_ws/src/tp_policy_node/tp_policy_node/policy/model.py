@@ -27,6 +27,7 @@ def build_method(config: PolicyConfig, layout: DataLayout) -> GenerativeMethod:
         return make_method(
             "temporal", eps=m.eps, source=m.source, shift_steps=layout.windows.shift,
             shortcut_levels=m.shortcut_levels, shortcut_fraction=m.shortcut_fraction,
+            lambda_zero_fraction=m.lambda_zero_fraction,
         )
     if m.name == "cfm":
         return make_method("cfm")
