@@ -21,6 +21,8 @@ conditional mean of x1 - x0, a blend wherever the demos' futures differ (when th
 ends); the multi-step ODE instead follows one of them. A network that also takes the jump size d learns, by the
 self-consistency above, to jump as the ODE's own steps would, and the ODE sampler then spends N = 1, 2, 4, ..
 NFE (d = 1/N, any trained size) on jumps of d instead of Euler steps of the drift.
+`lambda_zero_fraction` (also beyond the paper) trains a share of each batch at lam = 0 exactly instead of
+lam ~ U(0, 1): there x_lam = x0 and the target is x1 - x0, the one step a 1-NFE policy takes.
 """
 
 from __future__ import annotations
