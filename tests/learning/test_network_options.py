@@ -144,3 +144,23 @@ def test_still_windows_are_found_and_dropped_by_the_configured_fraction(tmp_path
     result = dropped.run()
     meta = json.loads((resolve_checkpoint_dir(result.checkpoint) / POLICY_JSON).read_text())
     assert meta["dataset"]["still_windows_dropped"] == int(still.sum())
+
+
+def test_temporal_policy_conditions_on_its_newest_states_beyond_the_aligned_source(tmp_path, learn, sim_spec_dict):
+    """`policy.state_cond_steps: 8`: the aligned source carries only the two newest states; the conditioning
+    vector also reads rows -8..-1 of the history (how long the arm has been still), and nothing older."""
+    cfg = {**_policy_cfg(FILM_MLP, (16,)), "method": {"name": "temporal", "source": "aligned"}, "state_cond_steps": 8}
+    _, spec, demo = _train(tmp_path, learn, sim_spec_dict, cfg, cameras=())
+    policy = Policy.from_checkpoint(tmp_path / "run")
+    model = policy.model
+    assert model.state_cond_steps == 8 and policy.config.state_cond_steps == 8
+    batch = observation_batch(observation_at(demo, 20, spec), policy.layout, policy.state_norm,
+                              policy.low_dim_norm, policy.config.encoder)
+    with torch.no_grad():
+        base_cond, base_source = model.encode(batch), model.source(batch)
+        for row, seen in ((-5, True), (-8, True), (-9, False), (-12, False)):
+            x0 = batch["x0"].clone()
+            x0[:, row] += 0.5
+            moved = {**batch, "x0": x0}
+            torch.testing.assert_close(model.source(moved), base_source)  # the source never sees these rows
+            assert (not torch.allclose(model.encode(moved), base_cond)) == seen, row
