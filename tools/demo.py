@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The main job on the simulated cell: demos -> bags -> dataset -> Temporal Policy -> closed-loop evaluation -> report.
 
-    python tools/demo.py                       # the full main job into runs/demo/ (13-22 min on 2 cores)
+    python tools/demo.py                       # the full main job into runs/demo/ (13-16 min on a quiet 2-core machine)
     python tools/demo.py --baselines           # also CFM and DDPM on the same data (about 10 min more)
     python tools/demo.py --task lift           # another rung of the task ladder (default: place)
     python tools/demo.py --quick --out runs/quick     # CI variant (about 1 min): checks the pipeline, not success
