@@ -83,11 +83,11 @@ def test_bridge_switches_modes_and_holds_on_a_stale_chunk(ros_context, spinner, 
         n1, c1, t1 = len(probe.follower), bridge.loop.cycles, time.monotonic()
     rate, cycles = (n1 - n0) / (t1 - t0), c1 - c0
     assert rate > 50, f"follower joint states at {rate:.0f} Hz"
-    # One state per cycle, none dropped: consecutive states are one 2 ms cycle apart on the cell's clock. (Read
-    # from the stamps, not from how many arrived within the second: delivery lags on a busy machine.)
+    # One state per cycle, none dropped: consecutive states are one control period apart on the cell's clock.
+    # (Read from the stamps, not from how many arrived within the second: delivery lags on a busy machine.)
     with probe.lock:
         stamps = np.array([stamp_to_s(m.header.stamp) for _, m in probe.follower[n0:n1]])
-    gaps = np.round(np.diff(stamps) / 0.002)
+    gaps = np.round(np.diff(stamps) / bridge.loop.period_s)
     assert np.mean(gaps == 1) >= 0.9, np.unique(gaps, return_counts=True)
     report = real_time_report(t1 - t0, cycles, 0, 500.0)
     assert (report is None) == (cycles / (t1 - t0) >= 450.0) and (report is None or "not held" in report)
