@@ -48,9 +48,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--nfe", type=int, help="network evaluations per chunk (default: the method's)")
     p.add_argument("--sampler", help="ode | sde | heun (temporal), ode | heun (cfm), ddpm | ddim (ddpm)")
     p.add_argument("--noise-scale", type=float, help="temporal sde: g = noise_scale * gamma")
-    p.add_argument("--warm-start", type=float, metavar="LAM0",
-                   help="temporal: start each chunk's flow at LAM0 between the source and the previous chunk "
-                        "(0 = off; default: the checkpoint's inference.warm_start)")
     p.add_argument("--execute-steps", type=int, help="K executed rows per chunk (default: the checkpoint's)")
     p.add_argument("--replan", choices=["execute", "tick"], help="receding horizon (default) or every 10 Hz tick")
     p.add_argument("--latency", choices=["wall", "cpu", "fixed"], help="what delays a chunk (default wall)")
@@ -80,9 +77,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 def build_config(args: argparse.Namespace) -> EvalConfig:
     data = read_mapping(args.config) if args.config else {}
     flags = {"episodes": args.episodes, "seed": args.seed, "nfe": args.nfe, "sampler": args.sampler,
-             "noise_scale": args.noise_scale, "warm_start": args.warm_start, "execute_steps": args.execute_steps,
-             "replan": args.replan, "latency": args.latency, "fixed_latency_s": args.fixed_latency_s,
-             "max_episode_s": args.max_episode_s,
+             "noise_scale": args.noise_scale, "execute_steps": args.execute_steps, "replan": args.replan,
+             "latency": args.latency, "fixed_latency_s": args.fixed_latency_s, "max_episode_s": args.max_episode_s,
              "workers": args.workers, "threads": args.threads, "backend": args.backend,
              "videos": list(args.videos) if args.videos is not None else None}
     data.update({k: v for k, v in flags.items() if v is not None})

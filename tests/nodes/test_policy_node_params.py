@@ -8,10 +8,8 @@ from tp_policy_node.serve.params import (
     PolicyNodeParams,
     check_sampler,
     check_topics,
-    check_warm_start,
     execute_steps_for,
     topic_defaults,
-    warm_start_for,
 )
 from tp_policy_node.serve.throttle import WarningThrottle
 from tp_wam_bridge.cell_spec import CellSpec
@@ -25,9 +23,7 @@ def test_declared_parameters_and_defaults():
         assert name in specs
     p = params_from_values(PolicyNodeParams, {})
     assert (p.nfe, p.rate_hz, p.execute_steps, p.sampler, p.device) == (10, 10.0, 0, "", "cpu")
-    assert {n for n, s in specs.items() if s.dynamic} == {"nfe", "sampler", "noise_scale", "warm_start",
-                                                          "execute_steps"}
-    assert p.warm_start == -1.0  # the checkpoint's own inference.warm_start
+    assert {n for n, s in specs.items() if s.dynamic} == {"nfe", "sampler", "noise_scale", "execute_steps"}
     assert (specs["nfe"].min_value, specs["nfe"].max_value) == (1, 1000)
 
 
@@ -36,21 +32,6 @@ def test_ckpt_is_required_at_configure():
     with pytest.raises(ConfigError, match="ckpt: required"):
         p.require_ckpt()
     params_from_values(PolicyNodeParams, {"ckpt": "/runs/x"}).require_ckpt()
-
-
-def test_warm_start_is_the_checkpoints_unless_set_and_temporal_only():
-    checkpoints = params_from_values(PolicyNodeParams, {})
-    assert warm_start_for(checkpoints) is None
-    check_warm_start(checkpoints, "ddpm")
-    half = params_from_values(PolicyNodeParams, {"warm_start": 0.5})
-    assert warm_start_for(half) == 0.5
-    check_warm_start(half, "temporal")
-    with pytest.raises(ConfigError, match="warm_start: 0.5 applies to Temporal Policy only, this checkpoint is cfm"):
-        check_warm_start(half, "cfm")
-    with pytest.raises(ConfigError, match="warm_start: must be -1"):
-        check_warm_start(params_from_values(PolicyNodeParams, {"warm_start": -0.5}), "temporal")
-    with pytest.raises(ConfigError, match="warm_start: 1.0 is above the maximum 0.99"):
-        params_from_values(PolicyNodeParams, {"warm_start": 1.0})
 
 
 @pytest.mark.parametrize(

@@ -39,7 +39,6 @@ class EvalConfig:
     nfe: int | None = None  # None: the checkpoint's / method's default
     sampler: str | None = None
     noise_scale: float | None = None
-    warm_start: float | None = None  # temporal: lam0 of the warm start from the previous chunk; None: the checkpoint's
     execute_steps: int = 0  # K; 0 = the checkpoint's
     replan: Literal["execute", "tick"] = "execute"
     replan_lead_s: float | None = None  # fixed lead [s]; None: EMA of the delivery delay + one tick period
@@ -69,8 +68,6 @@ class EvalConfig:
             raise ConfigError("seed", f"must be >= 0, got {self.seed}")
         if self.nfe is not None and self.nfe < 1:
             raise ConfigError("nfe", f"must be >= 1, got {self.nfe}")
-        if self.warm_start is not None and not 0.0 <= self.warm_start < 1.0:
-            raise ConfigError("warm_start", f"must lie in [0, 1), got {self.warm_start}")
         if self.execute_steps < 0:
             raise ConfigError("execute_steps", f"must be >= 0, got {self.execute_steps}")
         if self.replan not in ("execute", "tick"):

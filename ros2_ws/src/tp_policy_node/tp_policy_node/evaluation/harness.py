@@ -120,7 +120,7 @@ class PolicyHarness(RunObserver):
         self.scheduler = _Scheduler(config, bridge, 1.0 / spec.policy_rate_hz)
         k = config.execute_steps or policy.execute_steps
         self.settings = TickSettings(nfe=config.nfe, sampler=config.sampler, noise_scale=config.noise_scale,
-                                     warm_start=config.warm_start, execute_steps=k, max_input_delay_s=0.3)
+                                     execute_steps=k, max_input_delay_s=0.3)
         self.log = HarnessLog()
         self.episode_seed = int(episode_seed)
         self._needs = set(self.resampler.inputs)
@@ -251,9 +251,8 @@ class _ActAdapter:
         self.options: dict = {}
         self.last_output = None
 
-    def act(self, obs, nfe=None, sampler=None, noise_scale=None, **extra):
-        self.last_output = self.policy.act(obs, nfe=nfe, sampler=sampler, noise_scale=noise_scale, **extra,
-                                           **self.options)
+    def act(self, obs, nfe=None, sampler=None, noise_scale=None):
+        self.last_output = self.policy.act(obs, nfe=nfe, sampler=sampler, noise_scale=noise_scale, **self.options)
         return self.last_output
 
     def to_chunk(self, obs, out, sequence):

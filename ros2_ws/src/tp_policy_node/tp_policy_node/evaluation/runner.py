@@ -190,7 +190,7 @@ def resolve_cell(spec: CellSpec | str, sim_config: SimCellConfig | None,
 
 def episodes_report(checkpoint: dict, config: EvalConfig, sim_config: SimCellConfig, bridge_config: BridgeConfig,
                     nfe: int | None, sampler: str | None, seeds: dict, results: list[EpisodeResult],
-                    wall_s: float, warm_start: float | None = None) -> dict:
+                    wall_s: float) -> dict:
     """The JSON-able evaluation report (eval.json): what ran, on which cell and executor, and every episode."""
     return {
         "checkpoint": checkpoint,
@@ -201,7 +201,6 @@ def episodes_report(checkpoint: dict, config: EvalConfig, sim_config: SimCellCon
         "bridge_config": to_dict(bridge_config),  # the executor law the chunks were played with
         "nfe": nfe,
         "sampler": sampler,
-        "warm_start": warm_start,  # temporal's lam0 from the previous chunk (0: off); None for the other methods
         "seeds": seeds,
         "summary": summarize(results, phases_of(sim_config.task)),
         "wall_s": wall_s,
@@ -260,8 +259,6 @@ def evaluate(
         checkpoint, config, sim_config, bridge_config,
         nfe=config.nfe if config.nfe is not None else policy.model.method.default_nfe,
         sampler=config.sampler or policy.config.inference.sampler or policy.model.method.default_sampler,
-        warm_start=(config.warm_start if config.warm_start is not None else policy.config.inference.warm_start)
-        if policy.method == "temporal" else None,
         seeds={"first": seeds[0], "last": seeds[-1], "demo_seeds_known": len(seed_check.demo_seeds.seeds),
                "overlap": list(seed_check.overlap), "notes": list(seed_check.notes) + task_notes},
         results=results, wall_s=time.perf_counter() - wall0)

@@ -23,13 +23,6 @@ self-consistency above, to jump as the ODE's own steps would, and the ODE sample
 NFE (d = 1/N, any trained size) on jumps of d instead of Euler steps of the drift.
 `lambda_zero_fraction` (also beyond the paper) trains a share of each batch at lam = 0 exactly instead of
 lam ~ U(0, 1): there x_lam = x0 and the target is x1 - x0, the one step a 1-NFE policy takes.
-
-Warm start (beyond the paper, inference only): `sample(start=(lam0, guess))` begins on the interpolant at lam0
-between the source and a guess of x1 (`warm_start_point`: the previous chunk's rows for the same times, which
-policy/processing.py `previous_chunk_guess` lines up) and integrates lam0 -> 1 on the grid
-`warm_start_grid`, spending the same NFE. From x0 alone the first step's drift is the conditional mean of
-x1 - x0 over every future the demos show for this observation; from x_lam0 the network also reads which of them
-the policy already chose, so a 1-NFE chunk keeps the previous chunk's decision instead of averaging it away.
 """
 
 from __future__ import annotations
@@ -126,19 +119,6 @@ def shortcut_target(
 def shortcut_step_sizes(levels: int) -> list[float]:
     """The jump sizes shortcut training teaches: d = 1, 1/2, ..., 2^-(levels - 1)."""
     return [2.0**-k for k in range(levels)]
-
-
-def warm_start_point(x0: torch.Tensor, guess: torch.Tensor, lam0: float) -> torch.Tensor:
-    """Eq. 1 at lam0 with z = 0: (1 - lam0) x0 + lam0 x1_guess, the centre of the interpolant's marginal there
-    (its spread eps (1 - lam0) sqrt(lam0) is 0.035 at eps 0.1, lam0 0.5; the ODE sampler adds no noise)."""
-    return (1.0 - lam0) * x0 + lam0 * guess
-
-
-def warm_start_grid(lam0: float, steps: int) -> list[float]:
-    """The N + 1 points lam0 + (1 - lam0) k / N, k = 0..N: Alg. 2's grid k / N when lam0 = 0."""
-    if lam0 == 0.0:
-        return lambda_grid(steps)
-    return [lam0 + (1.0 - lam0) * k / steps for k in range(steps)] + [1.0]
 
 
 def velocity_projected_source(history: torch.Tensor, shift_steps: int) -> torch.Tensor:
@@ -276,10 +256,7 @@ class TemporalInterpolant(GenerativeMethod):
         noise_scale: float | None = None,
         generator: torch.Generator | None = None,
         return_trajectory: bool = False,
-        start: tuple[float, torch.Tensor] | None = None,
     ) -> SampleResult:
-        """Alg. 2 from x0 (lam = 0), or with `start = (lam0, x1_guess)` from `warm_start_point` at lam0 in
-        [0, 1) over `warm_start_grid` (module doc); the NFE spent is `nfe` either way."""
         sampler = self.check_sampler(sampler)
         nfe = self.check_nfe(self.default_nfe if nfe is None else nfe)
         if sampler == "ode":
@@ -292,18 +269,9 @@ class TemporalInterpolant(GenerativeMethod):
                 raise ValueError("temporal: the Heun sampler integrates the ODE only; use sampler 'sde' for noise")
         if not s >= 0 or not math.isfinite(s):
             raise ValueError(f"temporal: noise_scale must be a finite number >= 0, got {noise_scale}")
-        lam0 = 0.0
         x = x0.clone()
-        if start is not None:
-            lam0, guess = float(start[0]), start[1]
-            if not 0.0 <= lam0 < 1.0:
-                raise ValueError(f"temporal: the warm start's lam0 must lie in [0, 1), got {lam0}")
-            if guess.shape != x0.shape:
-                raise ValueError(f"temporal: the warm start's guess has shape {tuple(guess.shape)}, "
-                                 f"the source {tuple(x0.shape)}")
-            x = warm_start_point(x0, guess.to(x0), lam0)
         traj = [x] if return_trajectory else None
-        jump = self.jump_size(nfe) if sampler == "ode" and lam0 == 0.0 else None
+        jump = self.jump_size(nfe) if sampler == "ode" else None
         if jump is not None:
             for k in range(nfe):
                 x = x + jump * field(x, k * jump, step=jump)
@@ -315,7 +283,7 @@ class TemporalInterpolant(GenerativeMethod):
             steps = heun_steps + euler_tail
         else:
             steps = nfe
-        grid = warm_start_grid(lam0, steps)
+        grid = lambda_grid(steps)
         for k in range(steps):
             lam, lam_next = grid[k], grid[k + 1]
             dlam = lam_next - lam

@@ -27,12 +27,10 @@ from tp_policy_node.serve.params import (
     PolicyNodeParams,
     check_sampler,
     check_topics,
-    check_warm_start,
     execute_steps_for,
     noise_scale_for,
     resolve_device,
     topic_defaults,
-    warm_start_for,
 )
 from tp_policy_node.serve.throttle import WarningThrottle
 from tp_policy_node.serve.ticker import PolicyTicker, TickSettings, default_sampler, warmup_observation
@@ -87,12 +85,9 @@ class PolicyNode(LifecycleNode):
             execute_steps_for(new, self.spec, self.policy.execute_steps)
         if new.sampler != self.params.sampler:
             check_sampler(new, self.policy.method)
-        if new.warm_start != self.params.warm_start:
-            check_warm_start(new, self.policy.method)
         self.params = new
         self.get_logger().info(f"parameters now: nfe={new.nfe} sampler={new.sampler or 'default'} "
-                               f"noise_scale={new.noise_scale} warm_start={new.warm_start} "
-                               f"execute_steps={new.execute_steps or 'checkpoint'}")
+                               f"noise_scale={new.noise_scale} execute_steps={new.execute_steps or 'checkpoint'}")
 
     @staticmethod
     def _settings(p, policy, spec) -> TickSettings:
@@ -100,7 +95,6 @@ class PolicyNode(LifecycleNode):
             nfe=p.nfe,
             sampler=p.sampler or None,
             noise_scale=noise_scale_for(p, default_sampler(policy)),
-            warm_start=warm_start_for(p),
             execute_steps=execute_steps_for(p, spec, policy.execute_steps),
             max_input_delay_s=p.max_input_delay_s,
         )
@@ -140,7 +134,6 @@ class PolicyNode(LifecycleNode):
                               "give this cell's spec, e.g. -p spec:=cell_real")
         self.spec = spec
         check_sampler(params, self.policy.method)
-        check_warm_start(params, self.policy.method)
         execute_steps_for(params, spec, self.policy.execute_steps)
 
         defaults = topic_defaults(spec)
@@ -162,7 +155,6 @@ class PolicyNode(LifecycleNode):
         if params.warmup:
             s = self._settings(params, self.policy, spec)
             out = self.policy.act(warmup_observation(spec), nfe=s.nfe, sampler=s.sampler, noise_scale=s.noise_scale)
-            self.policy.reset()  # the zeros of the warm-up are no previous chunk to start the first tick from
             self.get_logger().info(f"warm-up inference: {out.latency_s * 1000:.1f} ms on {device}")
         inputs = ", ".join(f"{k.removeprefix('topics.')}={v}" for k, v in topics.items())
         self.get_logger().info(f"configured {params.ckpt} ({self.policy.method}, {spec.name}); {inputs}")

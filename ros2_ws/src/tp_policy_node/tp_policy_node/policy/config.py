@@ -126,16 +126,10 @@ class InferenceConfig:
     # Off by default: it helps a policy whose chunks commit to one future (shortcut jumps) and hurts one whose
     # chunk is a conditional mean (1-NFE Euler of the plain drift): measured in docs/results.md.
     snap_levels: bool = False
-    # Temporal Policy only, beyond the paper: start each chunk's flow at lam0 = warm_start on the interpolant between
-    # the source and the previous chunk's rows for the same times (generative/temporal.py, policy/processing.py
-    # previous_chunk_guess), the first chunk of an episode and any chunk after a gap from the source. 0 = off.
-    warm_start: float = 0.0
 
     def validate(self) -> None:
         if self.clamp_margin is not None and not self.clamp_margin >= 0:
             raise ConfigError("clamp_margin", f"must be >= 0 or null, got {self.clamp_margin}")
-        if not 0.0 <= self.warm_start < 1.0:
-            raise ConfigError("warm_start", f"must lie in [0, 1), got {self.warm_start}")
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from tp_policy_node.data.observation import Observation
 from tp_policy_node.policy.config import PolicyConfig
 from tp_policy_node.policy.export import BODY_INT8, canonical_backend, encoder_file
 from tp_policy_node.policy.model import PolicyModel
-from tp_policy_node.policy.processing import chunk_positions, observation_batch, previous_chunk_guess
+from tp_policy_node.policy.processing import chunk_positions, observation_batch
 from tp_policy_node.policy.runtime import FrameFeatureCache, OnnxImageEncoder, OnnxUnetBody
 from tp_wam_bridge.cell_spec import CellSpec
 from tp_wam_bridge.config_io import ConfigError, from_dict
@@ -99,7 +99,6 @@ class Policy:
         self.meta = meta or {}
         self.checkpoint_dir: Path | None = None
         self._time_cache: dict = {}
-        self._previous: tuple[float, torch.Tensor] | None = None  # (stamp_s, normalized chunk) for the warm start
         self.latencies_s: deque[float] = deque(maxlen=10_000)
         self.backend = backend
         self.backend_reason = backend_reason
@@ -223,20 +222,13 @@ class Policy:
         noise_scale: float | None = None,
         generator: torch.Generator | int | None = None,
         return_trajectory: bool = False,
-        warm_start: float | None = None,
     ) -> PolicyOutput:
-        """One policy step: observation window in, un-normalized chunk (H, D) out.
-
-        warm_start: lam0 of Temporal Policy's warm start from this policy's previous chunk (None: the checkpoint's
-        `inference.warm_start`; 0: off). `reset()` forgets the previous chunk."""
+        """One policy step: observation window in, un-normalized chunk (H, D) out."""
         start = time.perf_counter()
         inf = self.config.inference
         nfe = nfe if nfe is not None else inf.nfe
         sampler = sampler if sampler is not None else inf.sampler
         noise_scale = noise_scale if noise_scale is not None else inf.noise_scale
-        warm_start = float(inf.warm_start if warm_start is None else warm_start)
-        if warm_start and self.method != "temporal":
-            raise ValueError(f"warm_start applies to Temporal Policy only, this checkpoint is {self.method}")
         if isinstance(generator, int):
             generator = torch.Generator().manual_seed(generator)
         batch = observation_batch(
@@ -247,15 +239,7 @@ class Policy:
             cond = self.encode(batch)
             encoded = time.perf_counter()
             field = self.model.make_field(x0, cond, self._time_cache, body=self._body)
-            extra = {}
-            if warm_start and self._previous is not None:
-                guess = previous_chunk_guess(self._previous[1], self._previous[0], batch["x0"][0], float(obs.stamp_s),
-                                             self.layout.period_s, self.layout.windows.overlap)
-                if guess is not None:
-                    extra["start"] = (warm_start, guess[None])
-            result = self.model.method.sample(field, x0, nfe, sampler, noise_scale, generator, return_trajectory,
-                                              **extra)
-            self._previous = (float(obs.stamp_s), result.sample[0].clone())
+            result = self.model.method.sample(field, x0, nfe, sampler, noise_scale, generator, return_trajectory)
         positions = chunk_positions(result.sample[0], self.state_norm, inf.clamp_margin, inf.snap_levels)
         if not np.all(np.isfinite(positions)):
             raise RuntimeError(f"policy produced a non-finite chunk at t={obs.stamp_s:.3f} s; refusing to return it")
@@ -299,9 +283,7 @@ class Policy:
         return enc.assemble(feats, batch.get("low_dim"), self.model.state_cond(batch))
 
     def reset(self) -> None:
-        """Forget the previous chunk (the warm start's guess) and cached frame features: between episodes, and
-        whenever the policy's chunks stop being what the arm executes (a takeover)."""
-        self._previous = None
+        """Forget cached frame features (e.g. between episodes; correctness never depends on it)."""
         if self.frame_cache is not None:
             self.frame_cache.clear()
 

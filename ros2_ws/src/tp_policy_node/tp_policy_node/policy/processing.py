@@ -118,28 +118,3 @@ def clamp_to_range(chunk: np.ndarray, state_norm: Normalizer, margin: float | No
         return chunk
     width = state_norm.high - state_norm.low
     return np.clip(chunk, state_norm.low - margin * width, state_norm.high + margin * width)
-
-
-def previous_chunk_guess(
-    previous: torch.Tensor,
-    previous_stamp_s: float,
-    history: torch.Tensor,
-    stamp_s: float,
-    period_s: float,
-    overlap: int,
-) -> torch.Tensor | None:
-    """A guess of the chunk x1 = s[t-o+1 .. t+d] at tick `stamp_s` from the chunk generated at `previous_stamp_s`
-    (both normalized, (H, D)), for Temporal Policy's warm start (generative/temporal.py).
-
-    Rows 0..o-1 are the last o known states (`history`, the normalized (H, D) state window): x1 re-predicts them.
-    A future row j >= o is the previous chunk's row for the same time, j + shift with shift the ticks between the
-    two stamps, and its last row where the previous chunk ends earlier (the arm held where it was going). None
-    when the previous chunk does not reach the new one's first future row, or the stamps are not a whole number
-    of grid periods apart (another clock, an episode restarted): the caller then starts from the source alone."""
-    horizon = previous.shape[0]
-    ticks = (stamp_s - previous_stamp_s) / period_s
-    shift = round(ticks)
-    if abs(ticks - shift) > 0.25 or shift < 0 or overlap + shift > horizon - 1:
-        return None
-    rows = torch.clamp(torch.arange(overlap, horizon) + shift, max=horizon - 1)
-    return torch.cat([history[horizon - overlap:], previous[rows]], dim=0)

@@ -2,7 +2,7 @@
 
     ros2 run tp_policy_node policy --ros-args -p ckpt:=runs/mug/checkpoints/LATEST -p nfe:=10
 
-`ckpt` is required. `nfe`, `sampler`, `noise_scale`, `warm_start` and `execute_steps` may change while the node is
+`ckpt` is required. `nfe`, `sampler`, `noise_scale` and `execute_steps` may change while the node is
 active (`ros2 param set /policy nfe 4`) and apply from the next tick; the others are fixed once the node
 is configured (clean it up to change them). Topic names are separate parameters `topics.*`, declared at
 configure time with the checkpoint's cell spec as their defaults (see `topic_defaults`).
@@ -35,9 +35,6 @@ class PolicyNodeParams:
     sampler: str = param("", "ode | sde | heun (temporal), ddpm | ddim (ddpm); '' = the method's default",
                          dynamic=True)
     noise_scale: float = param(1.0, "SDE noise: g = noise_scale * gamma", min=0.0, max=100.0, dynamic=True)
-    warm_start: float = param(-1.0, "temporal: start each chunk's flow at this lam0 between the source and the "
-                              "previous chunk (0 = off, -1 = the checkpoint's inference.warm_start)",
-                              min=-1.0, max=0.99, dynamic=True)
     execute_steps: int = param(0, "K: steps the bridge executes per chunk (0 = the checkpoint's, 8 of 16)",
                                min=0, max=1000, dynamic=True)
     rate_hz: float = param(10.0, "policy tick rate [Hz]", min=0.1, max=100.0)
@@ -90,19 +87,6 @@ def check_sampler(params: PolicyNodeParams, method: str) -> None:
         raise ConfigError(
             "sampler", f"{params.sampler!r} does not apply to a {method} checkpoint (use one of {list(ok)})"
         )
-
-
-def check_warm_start(params: PolicyNodeParams, method: str) -> None:
-    if params.warm_start > 0 and method != "temporal":
-        raise ConfigError("warm_start", f"{params.warm_start} applies to Temporal Policy only, this checkpoint is "
-                          f"{method} (use 0 or -1)")
-    if -1.0 < params.warm_start < 0:
-        raise ConfigError("warm_start", f"must be -1 (the checkpoint's) or in [0, 1), got {params.warm_start}")
-
-
-def warm_start_for(params: PolicyNodeParams) -> float | None:
-    """The lam0 to pass to the policy: None (the checkpoint's own) for -1."""
-    return None if params.warm_start < 0 else params.warm_start
 
 
 def noise_scale_for(params: PolicyNodeParams, default_sampler: str) -> float | None:

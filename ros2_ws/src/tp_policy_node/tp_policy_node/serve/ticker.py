@@ -62,7 +62,6 @@ class TickSettings:
     nfe: int | None = 10
     sampler: str | None = None  # None: the method's default
     noise_scale: float | None = 1.0
-    warm_start: float | None = None  # temporal: lam0 of the warm start (Policy.act); None: the checkpoint's
     execute_steps: int = 0  # 0: the checkpoint's
     max_input_delay_s: float = 0.3
 
@@ -123,10 +122,7 @@ class PolicyTicker:
             return TickOutcome(None, str(obs), key=f"not ready {obs.input}", observation_s=ready)
         t0 = time.perf_counter()
         try:
-            # warm_start only when set: a policy without a warm start (a demo replay, a baseline) is asked as before
-            extra = {} if settings.warm_start is None else {"warm_start": settings.warm_start}
-            out = self.policy.act(obs, nfe=settings.nfe, sampler=settings.sampler, noise_scale=settings.noise_scale,
-                                  **extra)
+            out = self.policy.act(obs, nfe=settings.nfe, sampler=settings.sampler, noise_scale=settings.noise_scale)
             chunk = self.policy.to_chunk(obs, out, self.sequence)
         except ValueError as exc:  # the policy refuses NaN / malformed observations with a ValueError
             return TickOutcome(None, f"policy refused the observation at t={obs.stamp_s:.3f} s: {exc}",
