@@ -81,3 +81,16 @@ def test_rerun_skips_every_finished_stage(quick_run, tool):
     after = {p.name: p.stat().st_mtime_ns for p in (out / "stages").glob("*.json")}
     assert before == after
     assert (out / "report" / "report.md").is_file()
+
+
+def test_the_report_names_the_commits_its_evaluations_ran_on_when_they_differ():
+    from tp_policy_node.pipeline.report import _evaluation_commits_note
+
+    def row(commit, dirty=False):
+        return {"eval": {"machine": {"git": {"commit": commit, "dirty": dirty}}}}
+
+    head = {"commit": "b" * 40, "dirty": False}
+    assert _evaluation_commits_note([row("b" * 40), row("b" * 40)], head) == ""
+    note = _evaluation_commits_note([row("a" * 40), row("b" * 40, dirty=True)], head)
+    assert note == f"; the evaluations ran on {'a' * 40}, {'b' * 40} (uncommitted changes)"
+    assert _evaluation_commits_note([{"eval": {}}], head) == ""  # an eval.json from before commits were recorded

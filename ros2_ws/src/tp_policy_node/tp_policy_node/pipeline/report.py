@@ -181,6 +181,22 @@ def _run_rows(job) -> list[dict]:
     return rows
 
 
+def _commit_label(git: dict | None) -> str | None:
+    if not git or not git.get("commit"):
+        return None
+    return git["commit"] + (" (uncommitted changes)" if git.get("dirty") else "")
+
+
+def _evaluation_commits_note(rows: list[dict], report_git: dict) -> str:
+    """Where the evaluations ran on another commit than the one checked out when the report is written (the user
+    committed during the job, or the report was rebuilt later), name theirs: the report's commit alone would
+    claim code that never ran."""
+    ran = sorted({label for r in rows if (label := _commit_label(r["eval"].get("machine", {}).get("git")))})
+    if not ran or ran == [_commit_label(report_git)]:
+        return ""
+    return "; the evaluations ran on " + ", ".join(ran)
+
+
 def _stage_rows(job) -> list[tuple[str, float, float, float | None]]:
     out = []
     for marker in sorted(job.store.dir.glob("*.json")) if job.store.dir.is_dir() else []:
@@ -233,7 +249,8 @@ def write_report(job, command: str | None = None) -> Path:
     add("")
     add(f"Generated {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `{command}` in `{job.out}`.")
     add(f"Machine: {machine['cpu']}, {machine['cores']} cores, load average {machine['load_average']} at report "
-        f"time; commit {machine['git']['commit']}{' (uncommitted changes)' if machine['git']['dirty'] else ''}.")
+        f"time; commit {machine['git']['commit']}{' (uncommitted changes)' if machine['git']['dirty'] else ''}"
+        f"{_evaluation_commits_note(rows, machine['git'])}.")
     add("Versions: " + ", ".join(f"{k} {v}" for k, v in machine["versions"].items()) + ".")
     add("")
 
