@@ -15,13 +15,16 @@ time, per-step latency, transport cost and straightness of every chunk's integra
 --replay-demos runs the demos themselves instead of a policy: each demo's own future rows as the chunks, on its
 own (training) scene, through the same scheduler, bridge executor and cell; its success rate is the ceiling of
 any policy that imitates those demos (tp_policy_node/evaluation/demo_replay.py).
-Exit status: 0 evaluated, 2 bad arguments or a checkpoint that does not fit the cell, 3 seeds not held out.
+Exit status: 0 evaluated, 2 bad arguments or a checkpoint that does not fit the cell, 3 seeds not held out,
+143 stopped by SIGTERM (the episode workers of --workers are stopped with it).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
+import signal
 import sys
 from pathlib import Path
 
@@ -87,8 +90,21 @@ def build_config(args: argparse.Namespace) -> EvalConfig:
     return from_dict(EvalConfig, data, source=args.config or "command line")
 
 
+def stop_workers_on_sigterm() -> None:
+    """SIGTERM (`timeout`, a scheduler, kill) stops the episode worker processes too, then exits 143. Left to the
+    default, only this process dies and every spawned worker plays its episodes on, orphaned, for minutes."""
+
+    def stop(signum, frame):
+        for child in multiprocessing.active_children():
+            child.terminate()
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    stop_workers_on_sigterm()
     try:
         config = build_config(args)
         spec = load_cell_spec(args.spec) if args.spec else None

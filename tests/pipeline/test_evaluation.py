@@ -173,3 +173,46 @@ def test_outcome_videos_keep_the_first_failure_and_delete_the_rest(tp_ckpt, poli
     assert episodes[0]["video"] and Path(episodes[0]["video"]).stat().st_size > 1000
     assert episodes[1]["video"] is None
     assert sorted(p.name for p in (tmp_path / "ev" / "videos").iterdir()) == [Path(episodes[0]["video"]).name]
+
+
+def _children(pid: int) -> set[int]:
+    try:
+        return {int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()}
+    except FileNotFoundError:
+        return set()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+
+
+def test_sigterm_stops_the_evaluation_and_its_episode_workers(tp_ckpt, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, str(root / "tools" / "evaluate.py"), "--ckpt", str(tp_ckpt),
+                             "--episodes", "40", "--workers", "2", "--quiet", "--out", str(tmp_path / "e")],
+                            cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        workers: set[int] = set()
+        while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            # the two episode workers (the resource tracker is a third child)
+            workers = {c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()}
+            time.sleep(0.2)
+        assert len(workers) == 2, f"the workers never started: {proc.poll()} {proc.stderr.read()[-2000:]}"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 143
+        deadline = time.monotonic() + 20
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "episode workers outlived the evaluation"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
