@@ -182,6 +182,13 @@ def _children(pid: int) -> set[int]:
         return set()
 
 
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text()
+    except FileNotFoundError:  # it exited between the listing and the read
+        return ""
+
+
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] not in ("Z", "X")
@@ -204,7 +211,7 @@ def test_sigterm_stops_the_evaluation_and_its_episode_workers(tp_ckpt, tmp_path)
         workers: set[int] = set()
         while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
             # the two episode workers (the resource tracker is a third child)
-            workers = {c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()}
+            workers = {c for c in _children(proc.pid) if "spawn_main" in _cmdline(c)}
             time.sleep(0.2)
         assert len(workers) == 2, f"the workers never started: {proc.poll()} {proc.stderr.read()[-2000:]}"
         proc.send_signal(signal.SIGTERM)
