@@ -204,7 +204,10 @@ def test_sigterm_stops_the_evaluation_and_its_episode_workers(tp_ckpt, tmp_path)
 
     root = Path(__file__).resolve().parents[2]
     proc = subprocess.Popen([sys.executable, str(root / "tools" / "evaluate.py"), "--ckpt", str(tp_ckpt),
-                             "--episodes", "40", "--workers", "2", "--quiet", "--out", str(tmp_path / "e")],
+                             "--episodes", "40", "--workers", "2", "--quiet", "--out", str(tmp_path / "e"),
+                             # eager: `auto` would build the int8 export inside the shared quick run's checkpoint,
+                             # which its stage digest then no longer matches
+                             "--backend", "eager"],
                             cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120

@@ -89,8 +89,9 @@ def test_bridge_switches_modes_and_holds_on_a_stale_chunk(ros_context, spinner, 
         stamps = np.array([stamp_to_s(m.header.stamp) for _, m in probe.follower[n0:n1]])
     gaps = np.round(np.diff(stamps) / bridge.loop.period_s)
     assert np.mean(gaps == 1) >= 0.9, np.unique(gaps, return_counts=True)
-    report = real_time_report(t1 - t0, cycles, 0, 500.0)
-    assert (report is None) == (cycles / (t1 - t0) >= 450.0) and (report is None or "not held" in report)
+    rate_hz = 1.0 / bridge.loop.period_s
+    report = real_time_report(t1 - t0, cycles, 0, rate_hz)
+    assert (report is None) == (cycles / (t1 - t0) >= 0.9 * rate_hz) and (report is None or "not held" in report)
 
     resp = probe.request(1, "test: policy")
     assert resp.accepted and "chunk" in resp.message  # holds until a fresh chunk arrives
