@@ -186,3 +186,26 @@ def test_changed_executor_gains_redo_the_evaluations_only(quick_run, tmp_path):
     written = read_mapping(out / "bridge_config.yaml")
     assert written["executor"]["kp"] == list(stiff.kp) and written["teleop"] == to_dict(load_bridge_config().teleop)
     assert all("--bridge-config" in j.argv for j in jobs)
+
+
+def test_a_checkpoint_evaluated_with_its_int8_export_keeps_its_training_stage(quick_run, tmp_path, tool):
+    # The user's flow: the main job, then tools/evaluate.py on its checkpoint with the default backend (auto
+    # builds <checkpoint>/export/), then the main job again: it must skip every stage, not refuse the training.
+    out = copy_run(quick_run[0], tmp_path / "run")
+    proc = tool("evaluate.py", "--ckpt", str(out / "train" / "temporal"), "--episodes", "1", "--backend", "int8",
+                "--quiet")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert list((out / "train" / "temporal" / "checkpoints").glob("*/export/export.json"))
+    proc = tool("demo.py", "--quick", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "start " not in proc.stdout and "train_temporal" in proc.stdout  # every stage skipped
+    # The report of the copied folder names the copy's own videos (eval.json recorded the original's paths).
+    report = (out / "report" / "report.md").read_text()
+    assert "`eval/temporal_nfe10/videos/episode_000" in report and str(quick_run[0]) not in report
+    # ... while a change to what the training wrote is still refused, naming the stage.
+    latest = (out / "train" / "temporal" / "checkpoints" / "LATEST").read_text().strip()
+    meta = out / "train" / "temporal" / "checkpoints" / latest / "policy.json"
+    meta.unlink()  # a hard link into the shared quick run: replace it, never write through it
+    meta.write_text("{}")
+    proc = tool("demo.py", "--quick", "--out", str(out))
+    assert proc.returncode != 0 and "stage 'train_temporal'" in proc.stderr

@@ -181,6 +181,19 @@ def _run_rows(job) -> list[dict]:
     return rows
 
 
+def _video_in_run(job, row: dict, recorded: str | None) -> Path | None:
+    """An episode's video as this run folder holds it, relative to the folder. eval.json records the absolute path
+    at evaluation time, which a moved or copied run folder no longer matches: the run's own copy is looked for
+    first (its evaluation's videos/), then the recorded path (shown absolute where it lies elsewhere)."""
+    if not recorded:
+        return None
+    own = Path(row["dir"]) / "videos" / Path(recorded).name
+    if own.is_file():
+        return own.resolve().relative_to(job.out.resolve())
+    elsewhere = Path(recorded)
+    return elsewhere.resolve() if elsewhere.is_file() else None
+
+
 def _commit_label(git: dict | None) -> str | None:
     if not git or not git.get("commit"):
         return None
@@ -402,8 +415,8 @@ def write_report(job, command: str | None = None) -> Path:
         videos = []
         for r in rows:
             for ep in r["eval"].get("episodes", []):
-                if ep.get("video") and Path(ep["video"]).is_file():
-                    rel = Path(ep["video"]).resolve().relative_to(job.out.resolve())
+                rel = _video_in_run(job, r, ep.get("video"))
+                if rel is not None:
                     outcome = "success" if ep["success"] else f"failure (phase reached: {ep['phase']})"
                     videos.append(f"`{rel}` ({r['name']}, episode {ep['index']}, seed {ep['seed']}: {outcome})")
         if videos:

@@ -37,12 +37,28 @@ def fingerprint(*parts: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+# Caches a checkpoint gains after its training stage finished and that are rebuilt from its weights when they
+# change: `<checkpoint>/export/`, the int8 graphs tools/evaluate.py, the policy node and tools/export_policy.py
+# build at load (policy/export.py). Not part of what the stage wrote, so not part of its digest: a user who
+# evaluates the main job's checkpoint with the default backend must not make the next run refuse its training.
+DERIVED_DIRS = ("export",)
+
+
+def _derived(rel: Path, root: Path) -> bool:
+    """A file under a DERIVED_DIRS folder that sits beside a checkpoint's policy.json."""
+    parts = rel.parts
+    return any(part in DERIVED_DIRS and (root.joinpath(*parts[:i]) / "policy.json").is_file()
+               for i, part in enumerate(parts[:-1]))
+
+
 def file_digest(path: Path, content: bool = True) -> dict:
-    """Size and sha256 of a file, or of every file under a folder (names included). content=False hashes names
-    and sizes only (folders of large bags: a changed, truncated or missing file still changes the digest)."""
+    """Size and sha256 of a file, or of every file under a folder (names included; checkpoints' derived caches,
+    DERIVED_DIRS, left out). content=False hashes names and sizes only (folders of large bags: a changed,
+    truncated or missing file still changes the digest)."""
     h = hashlib.sha256()
     size = 0
-    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*")
+                                                 if p.is_file() and not _derived(p.relative_to(path), path))
     for f in files:
         if path.is_dir():
             h.update(str(f.relative_to(path)).encode())
