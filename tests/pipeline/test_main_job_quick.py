@@ -34,6 +34,11 @@ def test_quick_job_writes_report_with_every_section(quick_run):
     s = replay["summary"]
     assert replay["checkpoint"]["method"] == "demo_replay" and s["episodes"] == quick_config().replay_episodes
     assert "**Ceiling**: the demos themselves" in report and f"{s['successes']}/{s['episodes']} succeeded" in report
+    # The one-step student: its row (a series of its own, not TP's) and what it was trained on.
+    student = json.loads((out / "eval" / "temporal_student_nfe1" / "eval.json").read_text())
+    assert student["nfe"] == 1 and student["checkpoint"]["path"].endswith("train/temporal_student")
+    assert report.count("| TP 1-step student | 1 |") == 3  # success, transport, latency tables
+    assert "- **One-step student** (`train/temporal_student`" in report and "round 0: rollouts " in report
     print(f"quick main job: {wall:.0f} s wall")
 
 
@@ -65,7 +70,7 @@ def test_quick_job_artifacts_are_real(quick_run):
     ok, frame = cap.read()
     assert ok and frame.shape[1] == 2 * 320  # both cameras side by side
     # Every stage has its completion marker with timings.
-    for name in ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods),
+    for name in ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods), "student_temporal",
                  *(f"eval_{r.name}" for r in cfg.runs), "eval_demo_replay"]:
         marker = json.loads((out / "stages" / f"{name}.json").read_text())
         assert marker["info"]["wall_s"] > 0 and marker["info"]["cpu_s"] > 0, name

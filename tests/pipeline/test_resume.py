@@ -76,6 +76,18 @@ def test_interrupted_training_resumes_from_its_newest_checkpoint(quick_run, tmp_
     assert all(job.store.marker(n) is not None for n in names(jobs))
 
 
+def test_an_interrupted_student_goes_on_after_its_last_finished_round(quick_run, tmp_path):
+    out = copy_run(quick_run[0], tmp_path / "run")  # a moved run folder: the teacher is found by identity
+    (out / "stages" / "student_temporal.json").unlink()
+    job = MainJob(quick_config(), out, echo=quiet)
+    jobs = job.plan()
+    assert names(jobs) == ["student_temporal", "eval_temporal_student_nfe1"]
+    assert "--resume" in jobs[0].argv
+    run_jobs(jobs, 2, echo=quiet)
+    assert "resuming after round 0" in (out / "logs" / "student_temporal.log").read_text()
+    assert len((out / "train" / "temporal_student" / "rounds.jsonl").read_text().splitlines()) == 1
+
+
 def test_half_written_demos_are_never_used(quick_run, tmp_path):
     out = copy_run(quick_run[0], tmp_path / "run", demos=False)
     (out / "stages" / "demos.json").unlink()
@@ -86,7 +98,7 @@ def test_half_written_demos_are_never_used(quick_run, tmp_path):
     jobs = job.plan()
     cfg = quick_config()
     # Everything downstream of the demos runs again, and the trainings start afresh (no resume on new data).
-    assert names(jobs) == ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods),
+    assert names(jobs) == ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods), "student_temporal",
                            *(f"eval_{r.name}" for r in cfg.runs), "eval_demo_replay"]
     assert not any("--resume" in j.argv for j in jobs)  # the trainings start afresh on the new data
     assert job.store.marker("dataset") is not None  # planning touched nothing
@@ -120,7 +132,8 @@ def test_changed_training_settings_redo_training_and_evaluation_only(quick_run, 
     messages = []
     job = MainJob(cfg, out, echo=messages.append)
     jobs = job.plan()
-    assert names(jobs) == [*(f"train_{m}" for m in cfg.training.methods), *(f"eval_{r.name}" for r in cfg.runs)]
+    assert names(jobs) == [*(f"train_{m}" for m in cfg.training.methods), "student_temporal",
+                           *(f"eval_{r.name}" for r in cfg.runs)]
     assert not any("--resume" in j.argv for j in jobs)  # another configuration's checkpoints are not continued
     # The demo replay reads the dataset only: new training settings leave it finished.
     assert job.skipped == ["demos", "dataset", "eval_demo_replay"]
@@ -138,7 +151,8 @@ def test_a_changed_preset_recipe_redoes_its_training(quick_run, tmp_path, monkey
     monkeypatch.setitem(train_config.PRESET_TRAINING, "cpu", recipe)
     job = MainJob(cfg, out, echo=quiet)
     jobs = job.plan()
-    assert names(jobs) == [*(f"train_{m}" for m in cfg.training.methods), *(f"eval_{r.name}" for r in cfg.runs)]
+    assert names(jobs) == [*(f"train_{m}" for m in cfg.training.methods), "student_temporal",
+                           *(f"eval_{r.name}" for r in cfg.runs)]
     assert job.skipped == ["demos", "dataset", "eval_demo_replay"]
 
 
@@ -180,7 +194,8 @@ def test_changed_executor_gains_redo_the_evaluations_only(quick_run, tmp_path):
     stiff = dataclasses.replace(cfg.executor, kp=(750.0, 1000.0, 400.0, 200.0, 10.0, 10.0, 2.5))
     job = MainJob(dataclasses.replace(cfg, executor=stiff), out, echo=quiet)
     jobs = job.plan()
-    assert names(jobs) == [*(f"eval_{r.name}" for r in cfg.runs), "eval_demo_replay"]
+    # The student's rollouts run on the executor too: it is trained again.
+    assert names(jobs) == ["student_temporal", *(f"eval_{r.name}" for r in cfg.runs), "eval_demo_replay"]
     assert job.skipped == ["demos", "dataset", *(f"train_{m}" for m in cfg.training.methods)]
     jobs[0].prepare()  # writes the bridge configuration the evaluations are given
     written = read_mapping(out / "bridge_config.yaml")

@@ -78,13 +78,16 @@ def dataset_seeds(path: str | Path, demos: list[str] | None = None) -> DemoSeeds
 
 
 def checkpoint_demo_seeds(meta: dict) -> DemoSeeds:
-    """Seeds of every demo a checkpoint saw (training and validation), from its policy.json record."""
+    """Seeds of every scene a checkpoint saw: its demos (training and validation), from its policy.json record,
+    and for an on-policy student (train/on_policy.py) the scenes of the rollouts it was trained on."""
     ds = meta.get("dataset") or {}
     path = ds.get("path")
+    rollouts = frozenset(int(s) for s in (meta.get("distilled") or {}).get("rollout_seeds", []))
     if not path:
-        return DemoSeeds(unknown=("the checkpoint names no dataset",))
+        return DemoSeeds(seeds=rollouts, unknown=("the checkpoint names no dataset",))
     names = list(ds.get("train_demos", [])) + list(ds.get("valid_demos", []))
-    return dataset_seeds(path, names or None)
+    demos = dataset_seeds(path, names or None)
+    return DemoSeeds(demos.seeds | rollouts, demos.unknown, demos.source)
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,7 @@ def check_held_out(eval_seeds: list[int], demo_seeds: DemoSeeds, allow_overlap: 
     if overlap and not allow_overlap:
         raise HeldOutError(
             f"evaluation seeds {list(overlap[:10])}{' ...' if len(overlap) > 10 else ''} are scenes the checkpoint "
-            f"was trained or validated on (demos of {demo_seeds.source}); choose held-out seeds (e.g. --seed "
+            f"was trained or validated on (demos of {demo_seeds.source}, or an on-policy student's rollouts); choose held-out seeds (e.g. --seed "
             f"{max(demo_seeds.seeds) + 1} or the default range)"
         )
     if overlap:

@@ -19,6 +19,9 @@ from tp_wam_bridge.sim.config import SimCellConfig
 
 METHODS = ("temporal", "cfm", "ddpm")
 METHOD_LABELS = {"temporal": "TP", "cfm": "CFM", "ddpm": "DDPM"}
+# The report's series beside the methods: the one-step student of the job's Temporal Policy (StudentConfig).
+STUDENT_SERIES = "temporal_student"
+SERIES_LABELS = {**METHOD_LABELS, STUDENT_SERIES: "TP 1-step student"}
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,26 @@ class TrainingConfig:
 
 
 @dataclass(frozen=True)
+class StudentConfig:
+    """The one-step student of the job's Temporal Policy, trained on its own closed-loop states with the 10-NFE
+    policy as the expert (train/on_policy.py, tools/distill_on_policy.py). Each round rolls the student out at
+    1 NFE on `rollout_episodes` scenes of their own range (neither demo nor held-out scenes), labels what it saw
+    with the teacher's ODE and fine-tunes `steps` steps. The rollouts use the job's `eval` settings. Measured on
+    `place` (docs/results.md "A one-step student trained on its own states"): plain 1 NFE 18/30 and 10/30 by
+    training seed; the student 29/30 and 24/30 after one round."""
+
+    rounds: int = 2
+    rollout_episodes: int = 20
+    steps: int = 300
+    set: dict[str, Any] = field(default_factory=dict)  # distill_on_policy.py --set KEY=VALUE
+
+    def validate(self) -> None:
+        for key in ("rounds", "rollout_episodes", "steps"):
+            if getattr(self, key) < 1:
+                raise ConfigError(key, f"must be >= 1, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
 class EvalRun:
     """One closed-loop evaluation: a method's checkpoint at one NFE / sampler on `episodes` held-out scenes."""
 
@@ -90,16 +113,24 @@ class EvalRun:
     videos: tuple[int, ...] = ()  # episode indices recorded as mp4
     outcome_videos: bool = False  # also keep a video of the first successful and the first failed episode
     contact_sheet: bool = False
+    student: bool = False  # the one-step student of the method (StudentConfig; temporal only)
 
     def validate(self) -> None:
         if self.method not in METHODS:
             raise ConfigError("method", f"unknown method {self.method!r} (choose from {list(METHODS)})")
         if self.nfe < 1 or self.episodes < 1:
             raise ConfigError("nfe", "nfe and episodes must be >= 1")
+        if self.student and self.method != "temporal":
+            raise ConfigError("student", f"a one-step student is Temporal Policy's, not {self.method!r}'s")
+
+    @property
+    def series(self) -> str:
+        """What the report's rows and plots group by: the method, or the student of Temporal Policy."""
+        return STUDENT_SERIES if self.student else self.method
 
     @property
     def name(self) -> str:
-        parts = [self.method, f"nfe{self.nfe}"]
+        parts = [self.series, f"nfe{self.nfe}"]
         if self.sampler:
             parts.append(self.sampler)
         if self.noise_scale is not None:
@@ -115,6 +146,7 @@ def _default_runs() -> tuple[EvalRun, ...]:
         EvalRun("temporal", 1, 30),
         EvalRun("temporal", 2, 10),
         EvalRun("temporal", 4, 10),
+        EvalRun("temporal", 1, 30, student=True),
     )
 
 
@@ -152,6 +184,8 @@ class MainJobConfig:
     # evaluations skip the int8 export and its calibration (tools/export_policy.py measures it on its own).
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0, backend="eager"))
     runs: tuple[EvalRun, ...] = field(default_factory=_default_runs)
+    # The one-step student of the job's Temporal Policy (None: none; the runs with `student: true` need it).
+    student: StudentConfig | None = field(default_factory=StudentConfig)
     cores: int = 2  # jobs run side by side on this many cores (one core each)
     headline: tuple[str, int] = ("temporal", 10)  # the run the report's target refers to
     # The demos themselves replayed as chunks through the bridge on their own scenes (0: skip): the success a
@@ -172,6 +206,8 @@ class MainJobConfig:
         missing = sorted({r.method for r in self.runs} - set(self.training.methods))
         if missing:
             raise ConfigError("runs", f"evaluations of methods {missing} that training.methods does not train")
+        if any(r.student for r in self.runs) and self.student is None:
+            raise ConfigError("runs", "evaluations of the one-step student (student: true) but `student` is none")
         names = [r.name for r in self.runs]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -207,5 +243,7 @@ def quick_config() -> MainJobConfig:
             EvalRun("cfm", 2, 1),
             EvalRun("ddpm", 100, 1, sampler="ddpm"),
             EvalRun("ddpm", 4, 1, sampler="ddim"),
+            EvalRun("temporal", 1, 1, student=True),
         ),
+        student=StudentConfig(rounds=1, rollout_episodes=1, steps=3, set={"batch_size": 16}),
     )

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tp_policy_node.evaluation.config import EvalConfig
-from tp_policy_node.pipeline.config import DemosConfig, EvalRun, TrainingConfig
+from tp_policy_node.pipeline.config import DemosConfig, EvalRun, StudentConfig, TrainingConfig
 from tp_policy_node.pipeline.jobs import Job, run_jobs
 from tp_policy_node.pipeline.stages import PipelineError, StageStore, fingerprint
 from tp_policy_node.train.config import preset_dict
@@ -203,10 +203,49 @@ class StageGraph:
         return self._add(Stage(name, "train", fp, (dataset_stage,), run_dir, build,
                                params={"method": method, "overrides": overrides}))
 
+    def student(self, name: str, train_stage: str, cfg: StudentConfig, base: EvalConfig, run_dir: Path) -> Stage:
+        """The one-step student of a Temporal Policy run (tools/distill_on_policy.py), its rollouts on the cell of
+        the evaluations with `base`'s closed-loop settings; an interrupted one goes on after its last round."""
+        fp = fingerprint("student", self.fp(train_stage), to_dict(cfg), to_dict(base), self.spec,
+                         self._sim_record(), self._bridge_record())
+        teacher = self.stages[train_stage].artifact
+        config_path = run_dir.with_name(run_dir.name + ".on_policy.yaml")
+
+        def build(stage: Stage) -> Job:
+            stamp = run_dir / "pipeline_fingerprint.txt"
+            resume = (train_stage not in self._running and stamp.is_file() and stamp.read_text().strip() == fp)
+
+            def prepare() -> None:
+                if run_dir.exists() and not resume:
+                    shutil.rmtree(run_dir)  # another configuration's (or an unmarked) run: start afresh
+                run_dir.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(stamp, fp + "\n")
+                rollout = {k: v for k, v in to_dict(base).items()
+                           if k not in ("videos", "outcome_videos", "contact_sheet_episode", "workers")}
+                save_yaml({"teacher": str(teacher), "rounds": cfg.rounds, "rollout_episodes": cfg.rollout_episodes,
+                           "steps": cfg.steps, **cfg.set, "rollout": {**rollout, "contact_sheet_episode": None,
+                                                                      "transport_every": 0}}, config_path)
+                self._write_sim_config()
+                if self.bridge is not None:
+                    save_yaml(self.bridge, self.bridge_config_path)
+
+            argv = tool("distill_on_policy.py") + ["--config", str(config_path), "--out", str(run_dir), "--spec",
+                                                   self.spec, *self._sim_args(), *self._bridge_args()]
+            if resume:
+                argv.append("--resume")
+                self.echo(f"stage {name}: going on after the interrupted run's last finished round")
+            return Job(name, argv, self.log(name), deps=self._deps(stage), on_success=self._marker(stage),
+                       prepare=prepare)
+
+        return self._add(Stage(name, "train", fp, (train_stage,), run_dir, build, params={"student": True}))
+
     def evaluation(self, name: str, train_stage: str, run: EvalRun, base: EvalConfig, out: Path,
                    checkpoint: str | None = None) -> Stage:
         """checkpoint: a step folder name under the run's checkpoints (None: the run's latest)."""
-        fp = fingerprint("eval", self.fp(train_stage), to_dict(base), to_dict(run), self.spec, checkpoint,
+        record = to_dict(run)
+        if not record["student"]:
+            del record["student"]  # the policies' own evaluations keep the fingerprints they had before students
+        fp = fingerprint("eval", self.fp(train_stage), to_dict(base), record, self.spec, checkpoint,
                          self._sim_record(), self._bridge_record())
         run_dir = self.stages[train_stage].artifact
 

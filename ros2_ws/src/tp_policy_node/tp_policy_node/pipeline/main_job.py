@@ -7,6 +7,8 @@ Output folder (default runs/demo/):
     demos/                        the demo bags (tools/sim_demos.py), renamed into place when all are written
     data/demos.hdf5               the dataset (tools/convert_bags.py) + its summary
     train/<method>/               training runs (tools/train.py): checkpoints, log.csv, loss.png
+    train/temporal_student/       the one-step student of train/temporal (tools/distill_on_policy.py), its
+                                  rounds (rounds.jsonl), rollouts and checkpoints; its config beside it
     eval/<run>/                   closed-loop evaluations (tools/evaluate.py): eval.json, videos/, contact_sheet.png
     eval/demo_replay/             the demos replayed as chunks on their own scenes: the ceiling (--replay-demos)
     stages/<stage>.json           completion markers (pipeline/stages.py)
@@ -42,8 +44,11 @@ class MainJob:
         g.dataset("dataset", "demos", self.dataset)
         for method in config.training.methods:
             g.training(f"train_{method}", "dataset", method, config.training, self.train_dir(method))
+        if config.student is not None and "temporal" in config.training.methods:
+            g.student("student_temporal", "train_temporal", config.student, config.eval, self.student_dir)
         for run in config.runs:
-            g.evaluation(f"eval_{run.name}", f"train_{run.method}", run, config.eval, self.eval_dir(run.name))
+            source = "student_temporal" if run.student else f"train_{run.method}"
+            g.evaluation(f"eval_{run.name}", source, run, config.eval, self.eval_dir(run.name))
         if config.replay_episodes:
             g.replay("eval_demo_replay", "dataset", config.eval, config.replay_episodes, self.replay_dir)
 
@@ -66,6 +71,10 @@ class MainJob:
 
     def train_dir(self, method: str) -> Path:
         return self.out / "train" / method
+
+    @property
+    def student_dir(self) -> Path:
+        return self.out / "train" / "temporal_student"
 
     def eval_dir(self, run_name: str) -> Path:
         return self.out / "eval" / run_name

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from tp_policy_node.evaluation.machine import machine_info
-from tp_policy_node.pipeline.config import METHOD_LABELS
+from tp_policy_node.pipeline.config import METHOD_LABELS, SERIES_LABELS, STUDENT_SERIES
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError, atomic_write_text
 from tp_wam_bridge.sim.scene import PHASES
@@ -84,13 +84,13 @@ def log_ticks_at(ax, values) -> None:
 
 def draw_success_vs_nfe(ax, rows: list[dict]) -> None:
     """Success rate with its 95% interval per method against NFE, on `ax` (tied series dodged, every NFE labelled)."""
-    methods = [m for m in ("temporal", "cfm", "ddpm") if any(r["method"] == m for r in rows)]
+    methods = [m for m in ("temporal", STUDENT_SERIES, "cfm", "ddpm") if any(r["method"] == m for r in rows)]
     for method, dodge, marker in zip(methods, dodge_factors(len(methods)), MARKERS):
         pts = sorted((r["nfe"], r["success_rate"], r["ci"]) for r in rows if r["method"] == method)
         x = [p[0] * dodge for p in pts]
         y = [100 * p[1] for p in pts]
         err = [[100 * (p[1] - p[2][0]) for p in pts], [100 * (p[2][1] - p[1]) for p in pts]]
-        ax.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=METHOD_LABELS[method])
+        ax.errorbar(x, y, yerr=err, marker=marker, capsize=3, label=SERIES_LABELS[method])
     log_ticks_at(ax, [r["nfe"] for r in rows])
     ax.set_xlabel("NFE (network evaluations per chunk; series offset sideways so ties stay visible)")
     ax.set_ylabel("success rate [%] (95% interval)")
@@ -168,7 +168,7 @@ def _run_rows(job) -> list[dict]:
             continue
         s = ev["summary"]
         rows.append({
-            "run": run, "name": run.name, "method": run.method, "nfe": ev["nfe"], "sampler": ev["sampler"],
+            "run": run, "name": run.name, "method": run.series, "nfe": ev["nfe"], "sampler": ev["sampler"],
             "episodes": s["episodes"], "successes": s["successes"], "success_rate": s["success_rate"],
             "ci": s["success_ci95"], "phases": s["phase_reached_rate"], "tts": s["time_to_success_s"]["mean"],
             "lat": s["latency_ms"], "lat_cpu": s["latency_cpu_ms"], "delay": s["delivery_delay_ms"],
@@ -305,6 +305,7 @@ def write_report(job, command: str | None = None) -> Path:
             f"{_fmt(params.get('total', 0) / 1e6 if params else None, 2)}M parameters, {t.steps} steps of batch "
             f"{t.batch_size}, seed {t.seed}, overrides {t.overrides(m) or 'none'}; final train loss "
             f"{_fmt(_float(last.get('loss')), 4)}, validation loss {_fmt(_float(val), 4)}.")
+    lines += student_lines(job)
     e = cfg.eval
     seeds = rows[0]["seeds"] if rows else {}
     add(f"- **Closed-loop evaluation** (tools/evaluate.py): policy core + bridge core (POLICY, chunk executor) + "
@@ -333,7 +334,7 @@ def write_report(job, command: str | None = None) -> Path:
     for r in rows:
         p = r["phases"]
         lo, hi = r["ci"]
-        add(f"| {METHOD_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {r['episodes']} | "
+        add(f"| {SERIES_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {r['episodes']} | "
             f"{_pct(r['success_rate'])} ({_pct(lo)}-{_pct(hi)}) | "
             + " | ".join(_pct(p.get(ph)) for ph in phases) + f" | {_fmt(r['tts'], 1)} | "
             f"{r['rejected']}/{r['chunks']} |")
@@ -374,7 +375,7 @@ def write_report(job, command: str | None = None) -> Path:
         "straightness joint |")
     add("|---|---|---|---|---|---|---|")
     for r in rows:
-        add(f"| {METHOD_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {_fmt(r['transport'], 2)} | "
+        add(f"| {SERIES_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {_fmt(r['transport'], 2)} | "
             f"{_fmt(r['straight'], 3)} | {_fmt(r['transport_j'], 1)} | {_fmt(r['straight_j'], 3)} |")
     add("")
 
@@ -388,7 +389,7 @@ def write_report(job, command: str | None = None) -> Path:
     add("| method | NFE | sampler | steps | wall median / p95 [ms] | CPU median / p95 [ms] | delay median [ms] |")
     add("|---|---|---|---|---|---|---|")
     for r in rows:
-        add(f"| {METHOD_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {r['lat']['count']} | "
+        add(f"| {SERIES_LABELS[r['method']]} | {r['nfe']} | {r['sampler']} | {r['lat']['count']} | "
             f"{_fmt(r['lat']['median'], 1)} / {_fmt(r['lat']['p95'], 1)} | {_fmt(r['lat_cpu']['median'], 1)} / "
             f"{_fmt(r['lat_cpu']['p95'], 1)} | {_fmt(r['delay']['median'], 1)} |")
     add("")
@@ -461,6 +462,27 @@ def write_report(job, command: str | None = None) -> Path:
     path = rdir / "report.md"
     atomic_write_text(path, "\n".join(lines))
     return path
+
+
+def student_lines(job) -> list[str]:
+    """The "what was run" line of the one-step student: its rounds, rollout success and data, from rounds.jsonl."""
+    st = job.config.student
+    path = job.student_dir / "rounds.jsonl"
+    if st is None or not path.is_file():
+        return []
+    rounds = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if not rounds:
+        return []
+    per_round = "; ".join(
+        f"round {r['round']}: rollouts {r['rollout_successes']}/{r['rollout_episodes']} (seeds "
+        f"{r['rollout_seeds'][0]}-{r['rollout_seeds'][1]}), {r['observations']} observations, loss "
+        f"{r['loss_first']:.4f} -> {r['loss_last']:.4f}, {r['rollout_s'] + r['label_s'] + r['train_s']:.0f} s"
+        for r in rounds)
+    return [f"- **One-step student** (`train/temporal_student`, tools/distill_on_policy.py): Temporal Policy "
+            f"fine-tuned on its own closed-loop states at 1 NFE, labelled by its 10-NFE ODE (on-policy "
+            f"distillation, DAgger with the policy as its own expert; beyond the paper); {len(rounds)} rounds of "
+            f"{st.rollout_episodes} rollouts and {st.steps} steps; {per_round}. Its rollout scenes are neither "
+            "demo nor held-out scenes (evaluations there are refused)."]
 
 
 def other_rungs(cfg) -> list[str]:
