@@ -39,6 +39,7 @@ def test_quick_job_writes_report_with_every_section(quick_run):
     assert student["nfe"] == 1 and student["checkpoint"]["path"].endswith("train/temporal_student")
     assert report.count("| TP 1-step student | 1 |") == 3  # success, transport, latency tables
     assert "- **One-step student** (`train/temporal_student`" in report and "round 0: rollouts " in report
+    assert "At 1 NFE (target >= 80%): TP 1-step student " in report  # the 1-NFE target, judged per row
     print(f"quick main job: {wall:.0f} s wall")
 
 

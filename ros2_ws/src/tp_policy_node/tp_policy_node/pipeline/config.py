@@ -192,6 +192,7 @@ class MainJobConfig:
     # perfect imitator would have, which the report sets beside the policies' (evaluation/demo_replay.py).
     replay_episodes: int = 10
     target_success: float = 0.9  # issue 17: TP at 10 NFE >= 90 % over >= 30 held-out episodes
+    target_success_1nfe: float = 0.8  # issue 17: and at 1 NFE >= 80 % (the plain policy's and the student's rows)
     # Where the report looks for the last study runs (tools/study.py writes <study>/table1.json there) to show
     # the other rungs of the ladder beside this job's; relative paths are from the working directory.
     study_results: str = "docs/results"

@@ -275,6 +275,14 @@ def write_report(job, command: str | None = None) -> Path:
         add(f"**{METHOD_LABELS[head['method']]} at {head['nfe']} NFE: {head['successes']}/{head['episodes']} "
             f"held-out episodes succeeded ({_pct(head['success_rate'])}, 95% interval {_pct(lo)}-{_pct(hi)}); "
             f"target >= {_pct(cfg.target_success)}: {'met' if ok else 'NOT met'}.**")
+        one = [r for r in rows if r["nfe"] == 1 and r["method"] in ("temporal", STUDENT_SERIES)]
+        if one:
+            add("At 1 NFE (target >= " + _pct(cfg.target_success_1nfe) + "): " + "; ".join(
+                f"{SERIES_LABELS[r['method']]} {r['successes']}/{r['episodes']} ({_pct(r['success_rate'])}, "
+                f"{_pct(r['ci'][0])}-{_pct(r['ci'][1])}): "
+                f"{'met' if r['success_rate'] >= cfg.target_success_1nfe else 'not met'}" for r in one)
+                + (". The student is the same network fine-tuned on its own closed-loop states (below)."
+                   if any(r["method"] == STUDENT_SERIES for r in one) else "."))
         add(f"Observation: {observation}.")
         if cfg.name == "quick":
             add("")
