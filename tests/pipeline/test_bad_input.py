@@ -65,6 +65,11 @@ def test_main_job_config_errors_name_the_key():
         MainJobConfig(training=TrainingConfig(methods=("temporal",)), runs=(EvalRun("cfm", 10, 5),)).validate()
     with pytest.raises(ConfigError, match="methods"):
         TrainingConfig(methods=("gan",)).validate()
+    # The default evaluates the one-step student: without a student config that run is refused.
+    with pytest.raises(ConfigError, match="student"):
+        MainJobConfig(student=None).validate()
+    with pytest.raises(ConfigError, match="student"):
+        EvalRun("cfm", 1, 5, student=True).validate()
 
 
 def test_demo_tool_rejects_unknown_config_keys(tmp_path, tool):
@@ -139,6 +144,8 @@ def test_the_default_main_job_trains_temporal_policy_and_baselines_come_with_the
     assert {r.nfe for r in cfg.runs} == {1, 2, 4, 10} and cfg.spec == "cell_sim_privileged"
     headline = next(r for r in cfg.runs if r.nfe == 10)
     assert headline.episodes >= 30 and headline.outcome_videos
+    # The 1-NFE target is judged on >= 30 episodes of the plain policy and of its one-step student.
+    assert [(r.series, r.episodes) for r in cfg.runs if r.nfe == 1] == [("temporal", 30), ("temporal_student", 30)]
     both = with_baselines(cfg)
     assert both.training.methods == ("temporal", "cfm", "ddpm")
     assert [r.name for r in both.runs] == [r.name for r in cfg.runs] + [r.name for r in baseline_runs()]

@@ -116,3 +116,11 @@ def test_fine_tuning_moves_the_one_step_prediction_onto_the_labels(two_rounds, t
                        generator=torch.Generator().manual_seed(0))
     assert len(losses) == 60 and not model.training
     assert error() < 0.3 * before, (before, error())
+
+
+def test_the_tool_refuses_a_baseline_teacher_and_unknown_keys_naming_them(quick_run, tmp_path, tool):
+    cfm = tool("distill_on_policy.py", "--teacher", str(quick_run[0] / "train" / "cfm"), "--out", str(tmp_path / "s"))
+    assert cfm.returncode == 2 and "needs a Temporal Policy teacher" in cfm.stderr and "'cfm'" in cfm.stderr
+    bad = tool("distill_on_policy.py", "--teacher", "x", "--out", str(tmp_path / "s"), "--set", "roundz=2")
+    assert bad.returncode == 2 and "config error" in bad.stderr and "roundz" in bad.stderr
+    assert not (tmp_path / "s" / "checkpoints").exists()

@@ -56,6 +56,7 @@ from tp_policy_node.evaluation.config import HELD_OUT_SEED_BASE, EvalConfig
 from tp_policy_node.evaluation.runner import checkpoint_sim_spec, evaluate, load_policy, resolve_cell
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.processing import observation_batch
+from tp_policy_node.train.config import deep_merge
 from tp_policy_node.train.distill import one_step_targets
 from tp_wam_bridge.config_io import ConfigError, atomic_write_text, from_dict, read_mapping, to_dict
 
@@ -116,8 +117,6 @@ class OnPolicyConfig:
 
 def load_on_policy_config(path: str | None, overrides: dict | None = None) -> OnPolicyConfig:
     """The config from YAML (only what differs from the defaults), with `overrides` (a nested dict) on top."""
-    from tp_policy_node.train.config import deep_merge
-
     base = to_dict(OnPolicyConfig())
     user = read_mapping(path) if path else {}
     config = from_dict(OnPolicyConfig, deep_merge(deep_merge(base, user), overrides or {}), source=path or "config")
