@@ -24,10 +24,10 @@ import sys
 
 from tp_policy_node.checkpoint import CheckpointError
 from tp_policy_node.evaluation.seeds import HeldOutError
-from tp_policy_node.train.config import set_dotted
+from tp_policy_node.train.config import set_dotted, set_items
 from tp_policy_node.train.on_policy import ExistingRunError, distill_on_policy, load_on_policy_config
 from tp_wam_bridge.cell_spec import load_cell_spec
-from tp_wam_bridge.config_io import ConfigError, parse_yaml
+from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.control.config import load_bridge_config
 from tp_wam_bridge.sim.config import TASKS, SimCellConfig, load_sim_config, with_task
 
@@ -65,12 +65,7 @@ def overrides_from(args: argparse.Namespace) -> dict:
     for key, value in simple.items():
         if value is not None:
             set_dotted(over, key, value)
-    for item in args.set:
-        if "=" not in item:
-            raise ConfigError(item, "--set expects KEY=VALUE")
-        key, text = item.split("=", 1)
-        set_dotted(over, key.strip(), parse_yaml(text))
-    return over
+    return set_items(over, args.set)
 
 
 def main(argv=None) -> int:

@@ -26,10 +26,10 @@ import yaml
 
 from tp_policy_node.checkpoint import CheckpointError
 from tp_policy_node.data.dataset_file import DatasetError
-from tp_policy_node.train.config import load_train_config, set_dotted
+from tp_policy_node.train.config import load_train_config, set_dotted, set_items
 from tp_policy_node.train.distributed import init_distributed, shutdown
 from tp_policy_node.train.trainer import Trainer
-from tp_wam_bridge.config_io import ConfigError, parse_yaml, to_dict
+from tp_wam_bridge.config_io import ConfigError, to_dict
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -66,12 +66,7 @@ def overrides_from(args: argparse.Namespace) -> dict:
             set_dotted(over, key, value)
     if args.no_progress:
         over["progress"] = False
-    for item in args.set:
-        if "=" not in item:
-            raise ConfigError(item, "--set expects KEY=VALUE")
-        key, text = item.split("=", 1)
-        set_dotted(over, key.strip(), parse_yaml(text))
-    return over
+    return set_items(over, args.set)
 
 
 def main(argv=None) -> int:

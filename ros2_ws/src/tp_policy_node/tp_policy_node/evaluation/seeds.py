@@ -107,8 +107,8 @@ def check_held_out(eval_seeds: list[int], demo_seeds: DemoSeeds, allow_overlap: 
     if overlap and not allow_overlap:
         raise HeldOutError(
             f"evaluation seeds {list(overlap[:10])}{' ...' if len(overlap) > 10 else ''} are scenes the checkpoint "
-            f"was trained or validated on (demos of {demo_seeds.source}, or an on-policy student's rollouts); choose held-out seeds (e.g. --seed "
-            f"{max(demo_seeds.seeds) + 1} or the default range)"
+            f"was trained or validated on (demos of {demo_seeds.source}, or an on-policy student's rollouts); "
+            f"choose held-out seeds (e.g. --seed {max(demo_seeds.seeds) + 1} or the default range)"
         )
     if overlap:
         notes.append(f"evaluating on {len(overlap)} training scenes (allow_demo_seeds): not a held-out result")

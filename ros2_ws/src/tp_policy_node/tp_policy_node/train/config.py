@@ -21,7 +21,7 @@ from typing import Literal
 from tp_policy_node.data.layout import RobomimicKeys
 from tp_policy_node.data.normalizer import NormalizerConfig
 from tp_policy_node.policy.config import PRESETS, PolicyConfig, preset
-from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dict
+from tp_wam_bridge.config_io import ConfigError, from_dict, parse_yaml, read_mapping, to_dict
 
 
 @dataclass(frozen=True)
@@ -199,6 +199,16 @@ def build_train_config(user: dict | None = None, source: str | None = None) -> T
 def load_train_config(path: str | Path | None = None, overrides: dict | None = None) -> TrainConfig:
     user = read_mapping(path) if path else {}
     return build_train_config(deep_merge(user, overrides or {}), source=str(path) if path else None)
+
+
+def set_items(data: dict, items: list[str]) -> dict:
+    """data with each command line `--set KEY=VALUE` applied at its dotted key (the value parsed as YAML)."""
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(item, "--set expects KEY=VALUE")
+        key, text = item.split("=", 1)
+        set_dotted(data, key.strip(), parse_yaml(text))
+    return data
 
 
 def set_dotted(data: dict, dotted: str, value) -> dict:
