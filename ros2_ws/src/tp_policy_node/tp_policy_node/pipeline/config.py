@@ -87,8 +87,8 @@ class StudentConfig:
     policy as the expert (train/on_policy.py, tools/distill_on_policy.py). Each round rolls the student out at
     1 NFE on `rollout_episodes` scenes of their own range (neither demo nor held-out scenes), labels what it saw
     with the teacher's ODE and fine-tunes `steps` steps. The rollouts use the job's `eval` settings. Measured on
-    `place` (docs/results.md "A one-step student trained on its own states"): plain 1 NFE 18/30 and 10/30 by
-    training seed; the student 29/30 and 24/30 after one round."""
+    `place` over three training seeds (docs/results.md "A one-step student trained on its own states"): the plain
+    policy at 1 NFE 45/90, the student 82/90 after two rounds, 76/90 after one (19/30 for the weakest seed)."""
 
     rounds: int = 2
     rollout_episodes: int = 20
