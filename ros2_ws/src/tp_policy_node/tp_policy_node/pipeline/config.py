@@ -140,13 +140,16 @@ class EvalRun:
 
 def _default_runs() -> tuple[EvalRun, ...]:
     # Temporal Policy only (issue 17): its 10-NFE headline on 30 held-out scenes with a video of a success and of a
-    # failure, 1 NFE on 30 (the one-step claim), 2 and 4 NFE on fewer. The baselines come with --baselines.
+    # failure, 1 NFE on 30 for the policy and for its one-step student (the one-step claim), 2 and 4 NFE on fewer.
+    # The baselines come with --baselines.
     return (
         EvalRun("temporal", 10, 30, outcome_videos=True, contact_sheet=True),
         EvalRun("temporal", 1, 30),
+        # Before the 2 and 4 NFE runs: the jobs start in this order, and the student's evaluation is the end of
+        # the job's longest chain (training -> student -> its evaluation).
+        EvalRun("temporal", 1, 30, student=True),
         EvalRun("temporal", 2, 10),
         EvalRun("temporal", 4, 10),
-        EvalRun("temporal", 1, 30, student=True),
     )
 
 
