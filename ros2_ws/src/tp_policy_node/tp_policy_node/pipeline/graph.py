@@ -110,6 +110,29 @@ class StageGraph:
     def _bridge_record(self):
         return None if self.bridge is None else to_dict(self.bridge)
 
+    def _write_cell_configs(self) -> None:
+        """The sim and bridge configuration files a closed-loop job's --sim-config / --bridge-config name."""
+        self._write_sim_config()
+        if self.bridge is not None:
+            save_yaml(self.bridge, self.bridge_config_path)
+
+    def _resumable(self, run_dir: Path, fp: str, upstream: str,
+                   has_progress: Callable[[], bool]) -> tuple[bool, Callable[[], None]]:
+        """(resume, prepare) of a stage whose run folder an interrupted job can go on with: resume only a run of
+        these very settings (its fingerprint stamp) on an upstream artifact not being rebuilt now, with something
+        done (`has_progress`); prepare clears any other run's folder and stamps it with `fp`."""
+        stamp = run_dir / "pipeline_fingerprint.txt"
+        resume = (upstream not in self._running and stamp.is_file() and stamp.read_text().strip() == fp
+                  and has_progress())
+
+        def prepare() -> None:
+            if run_dir.exists() and not resume:
+                shutil.rmtree(run_dir)  # another configuration's (or an unmarked) run: start afresh
+            run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(stamp, fp + "\n")
+
+        return resume, prepare
+
     def _add(self, stage: Stage) -> Stage:
         if stage.name in self.stages:
             raise PipelineError(f"stage {stage.name!r} defined twice")
@@ -175,17 +198,8 @@ class StageGraph:
         threads = min(cfg.threads, self.cores)
 
         def build(stage: Stage) -> Job:
-            stamp = run_dir / "pipeline_fingerprint.txt"
-            # Resume only a run of these very settings on this very dataset (not one being rebuilt now).
-            resume = (dataset_stage not in self._running and stamp.is_file()
-                      and stamp.read_text().strip() == fp and any((run_dir / "checkpoints").glob("step_*")))
-
-            def prepare() -> None:
-                if run_dir.exists() and not resume:
-                    shutil.rmtree(run_dir)  # another configuration's (or an unmarked) run: start afresh
-                run_dir.mkdir(parents=True, exist_ok=True)
-                atomic_write_text(stamp, fp + "\n")
-
+            resume, prepare = self._resumable(run_dir, fp, dataset_stage,
+                                              lambda: any((run_dir / "checkpoints").glob("step_*")))
             argv = tool("train.py") + ["--data", str(data), "--out", str(run_dir), "--preset", cfg.preset,
                                        "--method", method, "--steps", str(cfg.steps), "--batch-size",
                                        str(cfg.batch_size), "--seed", str(cfg.seed), "--threads", str(threads),
@@ -212,22 +226,16 @@ class StageGraph:
         config_path = run_dir.with_name(run_dir.name + ".on_policy.yaml")
 
         def build(stage: Stage) -> Job:
-            stamp = run_dir / "pipeline_fingerprint.txt"
-            resume = (train_stage not in self._running and stamp.is_file() and stamp.read_text().strip() == fp)
+            resume, start_dir = self._resumable(run_dir, fp, train_stage, lambda: True)
 
             def prepare() -> None:
-                if run_dir.exists() and not resume:
-                    shutil.rmtree(run_dir)  # another configuration's (or an unmarked) run: start afresh
-                run_dir.mkdir(parents=True, exist_ok=True)
-                atomic_write_text(stamp, fp + "\n")
+                start_dir()
                 rollout = {k: v for k, v in to_dict(base).items()
                            if k not in ("videos", "outcome_videos", "contact_sheet_episode", "workers")}
                 save_yaml({"teacher": str(teacher), "rounds": cfg.rounds, "rollout_episodes": cfg.rollout_episodes,
                            "steps": cfg.steps, **cfg.set, "rollout": {**rollout, "contact_sheet_episode": None,
                                                                       "transport_every": 0}}, config_path)
-                self._write_sim_config()
-                if self.bridge is not None:
-                    save_yaml(self.bridge, self.bridge_config_path)
+                self._write_cell_configs()
 
             argv = tool("distill_on_policy.py") + ["--config", str(config_path), "--out", str(run_dir), "--spec",
                                                    self.spec, *self._sim_args(), *self._bridge_args()]
@@ -285,9 +293,7 @@ class StageGraph:
             shutil.rmtree(out, ignore_errors=True)  # an unmarked evaluation is redone from scratch
             out.mkdir(parents=True, exist_ok=True)
             save_yaml(cfg, cfg_path)
-            self._write_sim_config()
-            if self.bridge is not None:
-                save_yaml(self.bridge, self.bridge_config_path)
+            self._write_cell_configs()
 
         argv = tool("evaluate.py") + [*what, "--config", str(cfg_path), "--out", str(out), "--spec", self.spec,
                                       "--quiet", *self._sim_args(), *self._bridge_args()]

@@ -474,11 +474,10 @@ def write_report(job, command: str | None = None) -> Path:
 
 def student_lines(job) -> list[str]:
     """The "what was run" line of the one-step student: its rounds, rollout success and data, from rounds.jsonl."""
+    from tp_policy_node.train.on_policy import read_rounds  # imports torch: the report module itself does not
+
     st = job.config.student
-    path = job.student_dir / "rounds.jsonl"
-    if st is None or not path.is_file():
-        return []
-    rounds = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rounds = read_rounds(job.student_dir) if st is not None else []
     if not rounds:
         return []
     per_round = "; ".join(

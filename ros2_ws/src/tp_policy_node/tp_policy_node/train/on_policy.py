@@ -148,9 +148,9 @@ class ObservationRecorder:
 def stack_batches(batches: list[dict]) -> dict[str, torch.Tensor]:
     """Batches of one observation each -> flat tensors: x0, low_dim (if any), image.<camera> (if any)."""
     out = {"x0": torch.cat([b["x0"] for b in batches])}
-    if batches and batches[0]["low_dim"] is not None:
+    if batches[0]["low_dim"] is not None:
         out["low_dim"] = torch.cat([b["low_dim"] for b in batches])
-    for cam in batches[0]["images"] if batches else ():
+    for cam in batches[0]["images"]:
         out[f"image.{cam}"] = torch.cat([b["images"][cam] for b in batches])
     return out
 
@@ -179,30 +179,26 @@ def fine_tune(model: PolicyModel, states: dict[str, torch.Tensor], steps: int, b
               weight_decay: float, generator: torch.Generator) -> list[float]:
     """`steps` AdamW steps of the distillation loss (Eq. 3 at lam = 0 with x1 the teacher's label:
     train/distill.py `one_step_targets`) on batches drawn with replacement from `states`; returns the losses."""
-    with torch.random.fork_rng(devices=[]):
-        # Dropout draws from torch's global generator: seeded from `generator`, so a round repeats exactly.
-        torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=generator)))
-        return _fine_tune(model, states, steps, batch_size, lr, weight_decay, generator)
-
-
-def _fine_tune(model, states, steps, batch_size, lr, weight_decay, generator) -> list[float]:
     model.train()
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
     n = states["x0"].shape[0]
     losses = []
-    for _ in range(steps):
-        rows = torch.randint(0, n, (batch_size,), generator=generator)
-        batch = model_batch(states, rows)
-        noise = model.draw_training_noise(batch_size, generator)
-        noise.pop("history", None)  # the histories are the policy's own already: no augmentation
-        batch["x1"], noise["lam"] = one_step_targets(batch["x0"], batch["x1"])
-        loss = model(batch, noise)
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"on-policy fine-tuning: loss {loss.item()} (non-finite)")
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        losses.append(float(loss.item()))
+    with torch.random.fork_rng(devices=[]):
+        # Dropout draws from torch's global generator: seeded from `generator`, so a round repeats exactly.
+        torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=generator)))
+        for _ in range(steps):
+            rows = torch.randint(0, n, (batch_size,), generator=generator)
+            batch = model_batch(states, rows)
+            noise = model.draw_training_noise(batch_size, generator)
+            noise.pop("history", None)  # the histories are the policy's own already: no augmentation
+            batch["x1"], noise["lam"] = one_step_targets(batch["x0"], batch["x1"])
+            loss = model(batch, noise)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"on-policy fine-tuning: loss {loss.item()} (non-finite)")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            losses.append(float(loss.item()))
     model.eval()
     return losses
 
@@ -240,8 +236,9 @@ class OnPolicyResult:
     wall_s: float
 
 
-def _read_rounds(out: Path) -> list[dict]:
-    path = out / ROUNDS_FILE
+def read_rounds(out: str | Path) -> list[dict]:
+    """The finished rounds' records of a run folder (rounds.jsonl; [] when none finished)."""
+    path = Path(out) / ROUNDS_FILE
     if not path.is_file():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
@@ -268,7 +265,6 @@ def distill_on_policy(cfg: OnPolicyConfig, out_dir: str | Path, spec=None, sim_c
     cfg.validate()
     out = Path(out_dir)
     start = time.perf_counter()
-    torch.set_num_threads(cfg.threads)
     teacher_dir = resolve_checkpoint_dir(cfg.teacher)
     teacher_meta = read_policy_meta(teacher_dir)
     method = teacher_meta["method"]
@@ -277,7 +273,7 @@ def distill_on_policy(cfg: OnPolicyConfig, out_dir: str | Path, spec=None, sim_c
                               f"the plain drift (method {method.get('name')!r}, shortcut jumps {method.get('jumps')})")
     spec, sim_config, bridge_config = resolve_cell(spec if spec is not None else checkpoint_sim_spec(teacher_meta),
                                                    sim_config, bridge_config)
-    done = _read_rounds(out)
+    done = read_rounds(out)
     if done and not resume:
         raise ExistingRunError(f"{out} already holds {len(done)} finished rounds: continue it with resume "
                                "(--resume) or choose another output directory")
@@ -330,7 +326,8 @@ def distill_on_policy(cfg: OnPolicyConfig, out_dir: str | Path, spec=None, sim_c
         model = student.model
         losses = fine_tune(model, data, cfg.steps, cfg.batch_size, cfg.lr, cfg.weight_decay, generator)
         s = rollout["summary"]
-        record = {"round": r, "rollout_seeds": [cfg.round_seeds(r)[0], cfg.round_seeds(r)[-1]],
+        seeds = cfg.round_seeds(r)
+        record = {"round": r, "rollout_seeds": [seeds[0], seeds[-1]],
                   "rollout_successes": s["successes"], "rollout_episodes": s["episodes"],
                   "rollout_phases": s["phase_reached_rate"], "new_observations": int(states["x0"].shape[0]),
                   "observations": int(data["x0"].shape[0]), "loss_first": losses[0],
