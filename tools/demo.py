@@ -43,7 +43,11 @@ def load_config(args: argparse.Namespace) -> MainJobConfig:
     if not args.config:
         return base
     user = read_mapping(args.config)
-    return from_dict(MainJobConfig, deep_merge(to_dict(base), user), source=args.config)
+    merged = deep_merge(to_dict(base), user)
+    if "student" in user and user["student"] is None and "runs" not in user:
+        # `student: null` turns the student off and its evaluation with it (runs named in the YAML stay as written).
+        merged["runs"] = [r for r in merged["runs"] if not r.get("student")]
+    return from_dict(MainJobConfig, merged, source=args.config)
 
 
 def main(argv=None) -> int:

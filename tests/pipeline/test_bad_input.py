@@ -85,6 +85,19 @@ def test_demo_tool_rejects_unknown_config_keys(tmp_path, tool):
     assert proc.returncode == 2 and "replay_episodes" in proc.stderr
 
 
+def test_demo_tool_without_the_student_drops_its_evaluation_unless_runs_name_it(tmp_path, tool):
+    cfg = tmp_path / "no_student.yaml"
+    cfg.write_text("student: null\n")
+    proc = tool("demo.py", "--quick", "--config", str(cfg), "--out", str(tmp_path / "o"), "--plan")
+    assert proc.returncode == 0, proc.stderr
+    plan = proc.stdout.split("to run:")[1]
+    assert "eval_temporal_nfe10" in plan and "student" not in plan
+    # Runs written out in the YAML are the user's: a student run there without a student is refused.
+    cfg.write_text("student: null\nruns: [{method: temporal, nfe: 1, episodes: 1, student: true}]\n")
+    proc = tool("demo.py", "--quick", "--config", str(cfg), "--out", str(tmp_path / "o"), "--plan")
+    assert proc.returncode == 2 and "student" in proc.stderr
+
+
 def _py(code: str) -> list[str]:
     return [sys.executable, "-c", code]
 

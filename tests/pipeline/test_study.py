@@ -58,7 +58,7 @@ def test_finished_evaluations_show_success_with_the_grasped_rate(tmp_path):
     succ, grasp = written[study.graph.stages[stage].artifact]
     assert f"{100 * succ / 4:.0f}% ({succ}/4), grasped {100 * grasp:.0f}%" in row
     t1 = [line for line in text.splitlines() if line.startswith("| ph | TP |")][0]
-    assert t1.rstrip().endswith("| 1 x 1 | 4 |") and "%" in t1.split("|")[6]
+    assert t1.rstrip().endswith("| 1 x 1 | 4 |") and "%" in t1.split("|")[7] and t1.split("|")[4] == " 3000 "
 
 
 def test_a_main_job_report_shows_the_other_rungs_of_the_last_study_runs(tmp_path):
@@ -97,3 +97,55 @@ def test_a_main_job_report_shows_the_other_rungs_of_the_last_study_runs(tmp_path
     assert "python tools/study.py --out lift_new" in text and "lift_old" not in text and "place_run" not in text
     empty = "\n".join(other_rungs(dataclasses.replace(cfg, study_results=str(tmp_path / "none"))))
     assert "No study run of another task is on record" in empty
+
+
+def test_a_method_trains_with_its_own_steps_and_is_evaluated_at_its_own_last_checkpoints(tmp_path):
+    """`training.method_steps` gives one method another budget (DP on `lift` needs ~4x TP's steps): its training
+    runs that many steps, Table 1 evaluates its own last checkpoints, and every table names each method's steps."""
+    import json
+
+    from tp_policy_node.pipeline.config import TrainingConfig
+    from tp_policy_node.pipeline.study_report import table1_record
+    from tp_wam_bridge.config_io import ConfigError, from_dict
+
+    training = TrainingConfig(steps=3000, threads=1, set={"ckpt_every": 1000, "keep_checkpoints": 2},
+                              method_steps={"ddpm": 12000})
+    config = StudyConfig(styles=("ph",), seeds=(0,), last_checkpoints=2, episodes=4, experiments=("table1",),
+                         training=training)
+    study = Study(config, tmp_path / "out", echo=lambda _m: None)
+    steps = {m: sorted(e["step"] for e in study.evals if e["method"] == m) for m in ("ddpm", "cfm", "temporal")}
+    assert steps == {"ddpm": [11000, 12000], "cfm": [2000, 3000], "temporal": [2000, 3000]}
+    argv = {m: study.graph.stages[f"train_ph_{m}_s0"].build(study.graph.stages[f"train_ph_{m}_s0"]).argv
+            for m in ("ddpm", "temporal")}
+    assert argv["ddpm"][argv["ddpm"].index("--steps") + 1] == "12000"
+    assert argv["temporal"][argv["temporal"].index("--steps") + 1] == "3000"
+    # A method without an entry keeps its training's fingerprint: finished runs of older studies are not redone.
+    plain = Study(StudyConfig(styles=("ph",), seeds=(0,), last_checkpoints=2, episodes=4, experiments=("table1",),
+                              training=TrainingConfig(steps=3000, threads=1,
+                                                      set={"ckpt_every": 1000, "keep_checkpoints": 2})),
+                  tmp_path / "plain", echo=lambda _m: None)
+    assert plain.graph.stages["train_ph_temporal_s0"].fingerprint == study.graph.stages["train_ph_temporal_s0"].fingerprint
+    assert plain.graph.stages["train_ph_ddpm_s0"].fingerprint != study.graph.stages["train_ph_ddpm_s0"].fingerprint
+    for e in study.evals:
+        artifact = study.graph.stages[e["stage"]].artifact
+        artifact.parent.mkdir(parents=True, exist_ok=True)
+        artifact.write_text(json.dumps({"summary": _summary(4, 4, 1.0)}))
+    text = results_markdown(study, "python tools/study.py --out X", tmp_path / "plots", "results/x")
+    assert "3000 steps (DP (DDPM) 12000: each method's own budget) of batch 256" in text
+    rows = {line.split("|")[2].strip(): line.split("|")[4].strip() for line in text.splitlines()
+            if line.startswith("| ph |") and "+-" in line}
+    assert rows == {"DP (DDPM)": "12000", "CFM": "3000", "TP": "3000"}
+    record = table1_record(study, "python tools/study.py --out X", "2026-12-23 18:00 UTC")
+    assert [r["steps"] for r in record["rows"]] == [12000, 3000, 3000] and record["method_steps"] == {"ddpm": 12000}
+    # Refused at the edge, naming the key: an unknown method, a budget that is not a positive integer, last
+    # checkpoints that do not fit in a method's own steps or are not saved (steps not a multiple of ckpt_every).
+    for bad, key in (({"gan": 10}, "method_steps"), ({"ddpm": 0}, "method_steps.ddpm"),
+                     ({"ddpm": 1000}, "last_checkpoints"), ({"ddpm": 2500}, "multiple of ckpt_every")):
+        try:
+            from_dict(StudyConfig, {"last_checkpoints": 2, "training": {"steps": 3000, "method_steps": bad,
+                                                                        "set": {"ckpt_every": 1000,
+                                                                                "keep_checkpoints": 2}}})
+        except ConfigError as exc:
+            assert key in str(exc), (bad, exc)
+        else:
+            raise AssertionError(f"method_steps {bad} was accepted")

@@ -64,6 +64,9 @@ class TrainingConfig:
     threads: int = 2  # torch threads (and cores of the job scheduler) per training run
     set: dict[str, Any] = field(default_factory=dict)  # train.py --set KEY=VALUE for every method
     method_set: dict[str, dict[str, Any]] = field(default_factory=dict)  # per method: {temporal: {KEY: VALUE}}
+    # Per method, a budget other than `steps` (e.g. `{ddpm: 12000}`: on `lift` DP needs about four times TP's steps,
+    # docs/results.md); every report names each method's own steps.
+    method_steps: dict[str, int] = field(default_factory=dict)
 
     def validate(self) -> None:
         bad = [m for m in self.methods if m not in METHODS]
@@ -74,11 +77,21 @@ class TrainingConfig:
             raise ConfigError("method_set", f"unknown methods {bad}")
         if self.steps < 1 or self.batch_size < 1:
             raise ConfigError("steps", "steps and batch_size must be >= 1")
+        bad = [m for m in self.method_steps if m not in METHODS]
+        if bad:
+            raise ConfigError("method_steps", f"unknown methods {bad}")
+        for m, n in self.method_steps.items():
+            if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+                raise ConfigError(f"method_steps.{m}", f"must be an integer >= 1, got {n!r}")
         if self.threads < 1:
             raise ConfigError("threads", f"must be >= 1, got {self.threads}")
 
     def overrides(self, method: str) -> dict[str, Any]:
         return {**self.set, **self.method_set.get(method, {})}
+
+    def steps_for(self, method: str) -> int:
+        """The training steps of `method` (its `method_steps` entry, else `steps`)."""
+        return int(self.method_steps.get(method, self.steps))
 
 
 @dataclass(frozen=True)

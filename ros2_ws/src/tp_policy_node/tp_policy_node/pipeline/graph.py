@@ -192,7 +192,7 @@ class StageGraph:
         overrides = {**cfg.overrides(method), **(extra or {})}
         # The preset's own values too: a preset whose recipe changed retrains (train.config.preset_dict).
         fp = fingerprint("train", self.fp(dataset_stage), method, cfg.preset, preset_dict(cfg.preset, method),
-                         cfg.steps, cfg.batch_size, cfg.seed, cfg.time_limit_s, overrides)
+                         cfg.steps_for(method), cfg.batch_size, cfg.seed, cfg.time_limit_s, overrides)
         data = self.stages[dataset_stage].artifact
 
         threads = min(cfg.threads, self.cores)
@@ -201,7 +201,7 @@ class StageGraph:
             resume, prepare = self._resumable(run_dir, fp, dataset_stage,
                                               lambda: any((run_dir / "checkpoints").glob("step_*")))
             argv = tool("train.py") + ["--data", str(data), "--out", str(run_dir), "--preset", cfg.preset,
-                                       "--method", method, "--steps", str(cfg.steps), "--batch-size",
+                                       "--method", method, "--steps", str(cfg.steps_for(method)), "--batch-size",
                                        str(cfg.batch_size), "--seed", str(cfg.seed), "--threads", str(threads),
                                        "--no-progress"]
             if cfg.time_limit_s is not None:

@@ -310,7 +310,7 @@ def write_report(job, command: str | None = None) -> Path:
         last = rows_m[-1] if rows_m else {}
         val = next((r["val_loss"] for r in reversed(rows_m) if r.get("val_loss")), None)
         add(f"- **Training {METHOD_LABELS[m]}** (`train/{m}`): preset `{t.preset}`, "
-            f"{_fmt(params.get('total', 0) / 1e6 if params else None, 2)}M parameters, {t.steps} steps of batch "
+            f"{_fmt(params.get('total', 0) / 1e6 if params else None, 2)}M parameters, {t.steps_for(m)} steps of batch "
             f"{t.batch_size}, seed {t.seed}, overrides {t.overrides(m) or 'none'}; final train loss "
             f"{_fmt(_float(last.get('loss')), 4)}, validation loss {_fmt(_float(val), 4)}.")
     lines += student_lines(job)
@@ -521,7 +521,7 @@ def other_rungs(cfg) -> list[str]:
                 f"{r['nfe']} | {100 * r['max_mean']:.0f} +- {100 * r['max_std']:.0f} % | "
                 f"{100 * r['average_mean']:.0f} +- {100 * r['average_std']:.0f} % | {100 * r['grasped']:.0f} % | "
                 f"{r['seeds']} x {r['checkpoints']} x {r['episodes_per_evaluation']} | preset `{rec['preset']}`, "
-                f"{rec['steps']} x {rec['batch_size']} | {rec['date_utc']} |")
+                f"{r.get('steps', rec['steps'])} x {rec['batch_size']} | {rec['date_utc']} |")
     out.append("")
     for (task, _spec), (path, rec) in sorted(newest.items()):
         reduced = f" Reduced protocol: {'; '.join(rec['reduced'])}." if rec.get("reduced") else ""

@@ -69,9 +69,15 @@ class StudyConfig:
         if not self.seeds or self.last_checkpoints < 1 or self.episodes < 1:
             raise ConfigError("seeds", "need at least one seed, checkpoint and episode")
         every = int(self.training.set.get("ckpt_every", 500))
-        if self.last_checkpoints > 1 and every * (self.last_checkpoints - 1) >= self.training.steps:
-            raise ConfigError("last_checkpoints", f"{self.last_checkpoints} checkpoints every {every} steps do not "
-                                                  f"fit in {self.training.steps} steps")
+        for method in ("ddpm", "cfm", "temporal"):
+            steps = self.training.steps_for(method)
+            if self.last_checkpoints > 1 and every * (self.last_checkpoints - 1) >= steps:
+                raise ConfigError("last_checkpoints", f"{self.last_checkpoints} checkpoints every {every} steps do "
+                                                      f"not fit in {method}'s {steps} steps")
+            if self.last_checkpoints > 1 and steps % every:
+                # Training saves at multiples of ckpt_every and at its last step: the ones before it must be saved.
+                raise ConfigError("last_checkpoints", f"{method}'s {steps} steps are not a multiple of ckpt_every "
+                                                      f"{every}: its checkpoints before the last are not saved")
         keep = int(self.training.set.get("keep_checkpoints", 2))
         if keep < self.last_checkpoints:
             raise ConfigError("training.set.keep_checkpoints", f"must be >= last_checkpoints "
@@ -88,9 +94,11 @@ class StudyConfig:
             notes.append(f"last {self.last_checkpoints} checkpoint(s) instead of {PAPER_PROTOCOL['last_checkpoints']}")
         return notes
 
-    def checkpoint_steps(self) -> list[int]:
+    def checkpoint_steps(self, method: str) -> list[int]:
+        """The checkpoints of `method`'s Table 1 evaluations: its last `last_checkpoints`, oldest first."""
         every = int(self.training.set.get("ckpt_every", 500))
-        return [self.training.steps - i * every for i in range(self.last_checkpoints)][::-1]
+        steps = self.training.steps_for(method)
+        return [steps - i * every for i in range(self.last_checkpoints)][::-1]
 
 
 def _sampler_for(method: str, nfe: int) -> str | None:
@@ -143,7 +151,7 @@ class Study:
                         tr = self._train(f"{style}_{method}_s{seed}", style, method, seed)
                         nfe = make_method(method).default_nfe  # the paper's: 10 for TP and CFM, 100 for DP
                         run = EvalRun(method, nfe, c.episodes, sampler=_sampler_for(method, nfe))
-                        for step in c.checkpoint_steps():
+                        for step in c.checkpoint_steps(method):
                             self._eval("table1", tr, run, step, style=style, seed=seed, step=step)
         s0 = c.seeds[0]
         if "nfe" in exp:

@@ -69,6 +69,7 @@ def table1_rows(study) -> tuple[list[dict], list[dict]]:
         mx = [max(v) for v in seeds.values()]
         av = [float(np.mean(v)) for v in seeds.values()]
         rows.append({"style": style, "method": method, "nfe": nfe[(style, method)],
+                     "steps": study.config.training.steps_for(method),
                      "max_mean": float(np.mean(mx)), "max_std": float(np.std(mx)),
                      "average_mean": float(np.mean(av)), "average_std": float(np.std(av)),
                      "grasped": float(np.mean(grasped[(style, method)])), "seeds": len(seeds),
@@ -84,10 +85,10 @@ def table1_rows(study) -> tuple[list[dict], list[dict]]:
 
 def table1_lines(rows: list[dict]) -> list[str]:
     """Table 1 records as Markdown rows."""
-    lines = ["| demos | method | NFE | Max success | Average success | grasped (mean) | seeds x checkpoints "
-             "| episodes each |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| demos | method | NFE | training steps | Max success | Average success | grasped (mean) | seeds x "
+             "checkpoints | episodes each |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['style']} | {_label(r['method'])} | {r['nfe']} | "
+        lines.append(f"| {r['style']} | {_label(r['method'])} | {r['nfe']} | {r['steps']} | "
                      f"{100 * r['max_mean']:.1f} +- {100 * r['max_std']:.1f} | "
                      f"{100 * r['average_mean']:.1f} +- {100 * r['average_std']:.1f} | "
                      f"{100 * r['grasped']:.0f}% | {r['seeds']} x {r['checkpoints']} | "
@@ -112,7 +113,8 @@ def table1_record(study, command: str, date_utc: str) -> dict:
     c = study.config
     rows, transport = table1_rows(study)
     return {"study": c.name, "task": c.task, "spec": c.spec, "date_utc": date_utc, "command": command,
-            "demos": c.demos, "steps": c.training.steps, "batch_size": c.training.batch_size,
+            "demos": c.demos, "steps": c.training.steps, "method_steps": dict(c.training.method_steps),
+            "batch_size": c.training.batch_size,
             "preset": c.training.preset, "overrides": dict(c.training.set), "reduced": c.reduced(),
             "rows": rows, "transport": transport}
 
@@ -200,7 +202,9 @@ def results_markdown(study, command: str, plots_dir: Path, plots_rel: str) -> st
                    "reduced run and must not be read as the paper's Table 1 protocol (3 seeds x 50 episodes per "
                    "checkpoint, last 3 checkpoints).")
         out.append("")
-    out.append(f"Training: preset `{c.training.preset}`, {c.training.steps} steps of batch {c.training.batch_size}, "
+    own = "".join(f", {_label(m)} {n}" for m, n in sorted(c.training.method_steps.items()))
+    steps = f"{c.training.steps} steps" + (f" ({own.removeprefix(', ')}: each method's own budget)" if own else "")
+    out.append(f"Training: preset `{c.training.preset}`, {steps} of batch {c.training.batch_size}, "
                f"overrides {c.training.set}; {c.demos} demos per style; evaluation: held-out scenes from seed "
                f"{c.eval.seed}, latency `{c.eval.latency}`, replan `{c.eval.replan}`, episodes up to "
                f"{c.eval.max_episode_s} s.")
