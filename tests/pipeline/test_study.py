@@ -124,8 +124,10 @@ def test_a_method_trains_with_its_own_steps_and_is_evaluated_at_its_own_last_che
                               training=TrainingConfig(steps=3000, threads=1,
                                                       set={"ckpt_every": 1000, "keep_checkpoints": 2})),
                   tmp_path / "plain", echo=lambda _m: None)
-    assert plain.graph.stages["train_ph_temporal_s0"].fingerprint == study.graph.stages["train_ph_temporal_s0"].fingerprint
-    assert plain.graph.stages["train_ph_ddpm_s0"].fingerprint != study.graph.stages["train_ph_ddpm_s0"].fingerprint
+    fp = {name: (plain.graph.stages[name].fingerprint, study.graph.stages[name].fingerprint)
+          for name in ("train_ph_temporal_s0", "train_ph_ddpm_s0")}
+    assert fp["train_ph_temporal_s0"][0] == fp["train_ph_temporal_s0"][1]
+    assert fp["train_ph_ddpm_s0"][0] != fp["train_ph_ddpm_s0"][1]
     for e in study.evals:
         artifact = study.graph.stages[e["stage"]].artifact
         artifact.parent.mkdir(parents=True, exist_ok=True)
