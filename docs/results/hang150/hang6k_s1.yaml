@@ -1,0 +1,11 @@
+# hang12k.yaml at 6000 steps with training seed 1 (same demos and dataset, cp -al)
+demos: {episodes: 150}
+training:
+  steps: 6000
+  seed: 1
+  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0}
+student: null
+replay_episodes: 0
+runs:
+  - {method: temporal, nfe: 10, episodes: 30, outcome_videos: true, contact_sheet: true}
+  - {method: temporal, nfe: 1, episodes: 30}
