@@ -10,6 +10,7 @@ background thread, like the nodes' own `main()`.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import threading
@@ -249,12 +250,32 @@ class RosProcess:
         try:
             return self.proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
+            self._dump_stacks()
             self.signal(signal.SIGKILL)
             self.proc.wait(10)
             name = " ".join(self.cmd[:4])
             raise AssertionError(f"{name} ignored Ctrl-C for {timeout_s} s:\n{self.output()[-3000:]}") from None
         finally:
             self._log.close()
+
+    def _dump_stacks(self) -> None:
+        """Before the SIGKILL of a process that ignored Ctrl-C: SIGUSR1 to the node under `ros2 run` (or to the
+        process itself), whose run_node printed every thread's stack on it (faulthandler), so the failure
+        shows where it hung."""
+        import os
+        import signal
+        import time
+
+        import psutil
+
+        try:
+            targets = [c.pid for c in psutil.Process(self.pid).children(recursive=True)] or [self.pid]
+        except psutil.Error:
+            return
+        for pid in targets:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGUSR1)
+        time.sleep(2.0)
 
     def group_alive(self) -> list[int]:
         """Pids still in this process group (what a launch must not leave behind)."""

@@ -87,3 +87,25 @@ def test_camera_process_stops_cleanly_on_ctrl_c(tmp_path, ros_process, waiter):
         assert cam.stop() == 0
         out = cam.output()
         assert "RCLError" not in out and "Failed to publish:" not in out and "Traceback" not in out, out[-3000:]
+
+
+def test_a_node_prints_every_threads_stack_on_sigusr1_and_keeps_running(tmp_path, ros_process, waiter):
+    """run_node's diagnostic (faulthandler on SIGUSR1): a node that will not stop can be asked where it waits;
+    the node goes on running and Ctrl-C still ends it with 0."""
+    import os
+    import signal
+
+    import psutil
+
+    path = write_video(tmp_path / "cam.avi", n=20)
+    cam = ros_process(["ros2", "run", "tp_wam_bridge", "camera", "--ros-args", "-p", f"source:={path}",
+                       "-p", "topic:=/usr1_cam/image_raw", "-p", "rate_hz:=50.0"], "camera_usr1")
+    assert waiter(lambda: "looping" in cam.output(), 60.0), cam.output()[-2000:]
+    node_pids = [c.pid for c in psutil.Process(cam.pid).children(recursive=True)]
+    assert node_pids, "ros2 run started no node process"
+    for pid in node_pids:
+        os.kill(pid, signal.SIGUSR1)
+    assert waiter(lambda: "most recent call first" in cam.output(), 10.0), cam.output()[-2000:]
+    assert "spin" in cam.output()  # the main thread's stack names where it is: the executor's spin
+    assert cam.alive()
+    assert cam.stop() == 0

@@ -1,12 +1,14 @@
 """The `main()` every node shares: init, build the node, spin an executor, shut down cleanly.
 
 A configuration problem (bad parameter, unreadable spec or checkpoint) ends the process with exit code 2
-and one clear line instead of a traceback, like any ROS tool given bad arguments.
+and one clear line instead of a traceback, like any ROS tool given bad arguments. `kill -USR1 <pid>` prints
+every thread's Python stack to stderr (faulthandler): a node that does not stop shows where it waits.
 """
 
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import signal
 import sys
 from collections.abc import Callable
@@ -23,6 +25,8 @@ EXIT_CONFIG = 2
 
 def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name: str = "node") -> int:
     """Create the node with `make_node()` and spin it; `threads` > 1 uses a MultiThreadedExecutor."""
+    with contextlib.suppress(ValueError, RuntimeError, AttributeError):  # not the main thread, or no SIGUSR1
+        faulthandler.register(signal.SIGUSR1, all_threads=True, chain=False)
     rclpy.init(args=args)
     node = None
     try:
