@@ -138,7 +138,7 @@ def test_a_method_trains_with_its_own_steps_and_is_evaluated_at_its_own_last_che
             if line.startswith("| ph |") and "+-" in line}
     assert rows == {"DP (DDPM)": "12000", "CFM": "3000", "TP": "3000"}
     record = table1_record(study, "python tools/study.py --out X", "2026-12-23 18:00 UTC")
-    assert [r["steps"] for r in record["rows"]] == [12000, 3000, 3000] and record["method_steps"] == {"ddpm": 12000}
+    assert [r["steps"] for r in record["rows"]] == [12000, 3000, 3000]  # each row its method's own budget
     # Refused at the edge, naming the key: an unknown method, a budget that is not a positive integer, last
     # checkpoints that do not fit in a method's own steps or are not saved (steps not a multiple of ckpt_every).
     for bad, key in (({"gan": 10}, "method_steps"), ({"ddpm": 0}, "method_steps.ddpm"),

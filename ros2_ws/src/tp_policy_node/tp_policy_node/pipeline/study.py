@@ -29,6 +29,7 @@ from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.sim.config import DEFAULT_TASK, SimCellConfig, check_task, with_task
 
 PAPER_PROTOCOL = {"seeds": 3, "episodes": 50, "last_checkpoints": 3}
+TABLE1_METHODS = ("ddpm", "cfm", "temporal")  # the paper's Table 1 rows, in its order
 
 
 def _preset_method(config: "StudyConfig"):
@@ -69,7 +70,7 @@ class StudyConfig:
         if not self.seeds or self.last_checkpoints < 1 or self.episodes < 1:
             raise ConfigError("seeds", "need at least one seed, checkpoint and episode")
         every = int(self.training.set.get("ckpt_every", 500))
-        for method in ("ddpm", "cfm", "temporal"):
+        for method in TABLE1_METHODS:
             steps = self.training.steps_for(method)
             if self.last_checkpoints > 1 and every * (self.last_checkpoints - 1) >= steps:
                 raise ConfigError("last_checkpoints", f"{self.last_checkpoints} checkpoints every {every} steps do "
@@ -146,7 +147,7 @@ class Study:
         exp = set(c.experiments)
         if "table1" in exp:
             for style in styles:
-                for method in ("ddpm", "cfm", "temporal"):
+                for method in TABLE1_METHODS:
                     for seed in c.seeds:
                         tr = self._train(f"{style}_{method}_s{seed}", style, method, seed)
                         nfe = make_method(method).default_nfe  # the paper's: 10 for TP and CFM, 100 for DP

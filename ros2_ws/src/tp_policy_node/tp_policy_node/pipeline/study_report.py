@@ -15,6 +15,7 @@ import numpy as np
 
 from tp_policy_node.pipeline.config import METHOD_LABELS
 from tp_policy_node.pipeline.report import MARKERS, _plt, _savefig, dodge_factors, log_ticks_at
+from tp_policy_node.pipeline.study import TABLE1_METHODS
 
 
 def _summary(study, stage: str) -> dict | None:
@@ -64,7 +65,7 @@ def table1_rows(study) -> tuple[list[dict], list[dict]]:
             transport[key].append((s["transport_ee"]["mean"], s["straightness_ee"]["mean"],
                                    s["latency_cpu_ms"]["median"]))
     rows = []
-    for (style, method), seeds in sorted(per.items(), key=lambda kv: (kv[0][0], ["ddpm", "cfm", "temporal"].index(
+    for (style, method), seeds in sorted(per.items(), key=lambda kv: (kv[0][0], TABLE1_METHODS.index(
             kv[0][1]))):
         mx = [max(v) for v in seeds.values()]
         av = [float(np.mean(v)) for v in seeds.values()]
@@ -113,8 +114,7 @@ def table1_record(study, command: str, date_utc: str) -> dict:
     c = study.config
     rows, transport = table1_rows(study)
     return {"study": c.name, "task": c.task, "spec": c.spec, "date_utc": date_utc, "command": command,
-            "demos": c.demos, "steps": c.training.steps, "method_steps": dict(c.training.method_steps),
-            "batch_size": c.training.batch_size,
+            "demos": c.demos, "steps": c.training.steps, "batch_size": c.training.batch_size,
             "preset": c.training.preset, "overrides": dict(c.training.set), "reduced": c.reduced(),
             "rows": rows, "transport": transport}
 
