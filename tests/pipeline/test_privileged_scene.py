@@ -80,12 +80,13 @@ def _scene_messages(bag, typestore, topic="/sim/scene_state"):
 def test_sim_bag_records_the_true_scene_state(place_demo, typestore):
     _, bag = place_demo
     msgs = _scene_messages(bag, typestore)
-    assert tuple(msgs[0][1].name) == SCENE_STATE_NAMES
+    names = load_cell_spec("cell_sim").scene.joints  # the world values; the relative ones are another spec's
+    assert tuple(msgs[0][1].name) == names == SCENE_STATE_NAMES[:16]
     stamps = np.array([cv.stamp_to_ns(m.header.stamp) for _, m in msgs])
     np.testing.assert_array_equal(stamps, [t for t, _ in msgs])
     assert np.allclose(np.diff(stamps), 20_000_000)  # 50 Hz
     values = np.array([np.asarray(m.position) for _, m in msgs])
-    col = {n: values[:, i] for i, n in enumerate(SCENE_STATE_NAMES)}
+    col = {n: values[:, i] for i, n in enumerate(names)}
 
     # At t = 0 the scene is the seed's layout (a fresh simulated cell of the same seed draws the same one).
     layout = SimCell(PLACE, load_cell_spec("cell_sim"), seed=0).layout
@@ -111,10 +112,10 @@ def test_privileged_dataset_has_the_scene_columns_by_name(priv_dataset, place_de
         demo = ds.load_demo(ds.demo_names[0])
     assert spec.privileged and spec.observation_kind == "privileged (state only)" and not spec.policy_cameras
     layout = DataLayout.from_spec(spec)
-    assert layout.low_dim_names[4:] == tuple(f"scene_state.{n}" for n in SCENE_STATE_NAMES)
+    assert layout.low_dim_names[4:] == tuple(f"scene_state.{n}" for n in spec.scene.joints)
     assert layout.cameras == ()
     scene = demo.obs["scene_state"]
-    assert scene.shape == (len(demo), len(SCENE_STATE_NAMES))
+    assert scene.shape == (len(demo), len(spec.scene.joints))
     # Each tick holds the scene message of that very stamp (50 Hz messages fall on every 10 Hz tick).
     msgs = {cv.stamp_to_ns(m.header.stamp): np.asarray(m.position) for _, m in _scene_messages(place_demo[1],
                                                                                               typestore)}
@@ -275,7 +276,7 @@ def test_quick_main_job_runs_end_to_end_on_the_privileged_spec(tool, tmp_path):
     with DatasetFile(out / "data" / "demos.hdf5") as ds:
         assert ds.spec.privileged
         demo = ds.load_demo(ds.demo_names[0])
-    assert demo.obs["scene_state"].shape[1] == len(SCENE_STATE_NAMES)
+    assert demo.obs["scene_state"].shape[1] == len(load_cell_spec("cell_sim_privileged").scene.joints)
     assert not any(k.endswith("_image") for k in demo.obs)  # state only: no frames in the dataset
     ev = json.loads((out / "eval" / "temporal_nfe2" / "eval.json").read_text())
     assert ev["checkpoint"]["observation"] == "privileged (state only)"

@@ -9,6 +9,7 @@ from tp_wam_bridge.msgs.convert import HandCommandData
 from tp_wam_bridge.sim.config import HandSimConfig
 from tp_wam_bridge.sim.hand import SimHand
 from tp_wam_bridge.sim.scene import rot_z
+from tp_wam_bridge.sim.scene_state import SCENE_STATE_NAMES, scene_state
 
 DT = 0.002
 DOWN = np.diag([1.0, -1.0, -1.0])
@@ -112,6 +113,31 @@ def test_grasp_carry_align_hang_success(parts):
     # The hand moving away leaves it there.
     scene.update(t + 1.0, hang_pos + np.array([0.0, 0.0, 0.2]), hang_rot, hand)
     assert scene.status().success
+
+
+def test_relative_scene_values_are_the_grasp_and_hang_geometry(parts):
+    """The privileged relative values: the grasp point in the mug frame, the handle hole in the peg frame."""
+    scene, hand = parts
+    col = {n: i for i, n in enumerate(SCENE_STATE_NAMES)}
+    pos, rot = _grasp_pose(scene, height=0.055)
+    v = scene_state(scene, pos, rot)
+    # On the handle's bar, 5.5 cm above the mug's bottom.
+    np.testing.assert_allclose(v[[col["grasp_in_mug_x"], col["grasp_in_mug_y"], col["grasp_in_mug_z"]]],
+                               [scene.config.mug.handle_reach_m, 0.0, 0.055], atol=1e-12)
+    assert v[col["mug_from_coaster_x"]] == v[col["mug_from_coaster_y"]] == 0.0  # no coaster on the hang scene
+    t = _close(scene, hand, pos, rot)
+    lifted = pos + np.array([0.0, 0.0, 0.2])
+    scene.update(t, lifted, rot, hand)
+    hang_pos, hang_rot = _hang_pose(scene, lifted, rot, depth=0.06)
+    for shift_m, ok in ((0.0, True), (0.02, False)):  # 2 cm across the peg: outside its 1.5 cm tolerance
+        across = np.cross([0.0, 0.0, 1.0], scene.peg_axis)
+        scene.update(t + DT, hang_pos + across * shift_m, hang_rot, hand)
+        v = scene_state(scene, hang_pos + across * shift_m, hang_rot)
+        hole = v[[col["hole_along_peg"], col["hole_across_peg"], col["hole_above_peg"]]]
+        np.testing.assert_allclose(hole, [0.06, shift_m, 0.0], atol=1e-9)
+        assert scene.hang_check().ok == ok
+    # The grasp point stays on the bar while the mug is carried (it moves with the hand).
+    np.testing.assert_allclose(v[col["grasp_in_mug_x"]], scene.config.mug.handle_reach_m, atol=1e-9)
 
 
 def test_closing_beside_the_handle_grasps_nothing(parts):

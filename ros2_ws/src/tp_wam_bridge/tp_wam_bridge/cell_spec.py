@@ -1,10 +1,11 @@
 """The cell spec: one YAML file naming topics, joints, rates, image sizes, the state layout and the windows.
 
 Recorder, converter, trainer, policy node and bridge all read it; datasets and checkpoints carry a copy.
-Three ship with the package: `cell_real.yaml` (the lab's WAM cell), `cell_sim.yaml` (the simulated cell,
+Four ship with the package: `cell_real.yaml` (the lab's WAM cell), `cell_sim.yaml` (the simulated cell,
 same topics, plus the simulator's true scene state on its own topic) and `cell_sim_privileged.yaml` (the
 simulated cell observed through that *privileged* scene state instead of cameras, as Robomimic's low_dim
-datasets; no real cell has it). Load with `load_cell_spec(path_or_name)`; every inconsistency is a
+datasets; no real cell has it), and `cell_sim_privileged_relative.yaml` (that scene state with its values relative
+to the hand, the coaster and the peg). Load with `load_cell_spec(path_or_name)`; every inconsistency is a
 `ConfigError` naming the key.
 
 State vector s_t (Temporal Policy's state = action representation) is the concatenation of `state` fields in
@@ -359,11 +360,11 @@ def _check_unique(values, key: str) -> None:
         seen.add(v)
 
 
-BUILTIN_SPECS = ("cell_sim", "cell_real", "cell_sim_privileged")
+BUILTIN_SPECS = ("cell_sim", "cell_real", "cell_sim_privileged", "cell_sim_privileged_relative")
 
 
 def builtin_spec_path(name: str) -> Path:
-    """Path of a spec shipped with the package ('cell_sim', 'cell_real' or 'cell_sim_privileged')."""
+    """Path of a spec shipped with the package (one of BUILTIN_SPECS)."""
     if name not in BUILTIN_SPECS:
         raise ConfigError("", f"unknown built-in cell spec {name!r} (built-in: {', '.join(BUILTIN_SPECS)})")
     return Path(str(resources.files("tp_wam_bridge") / "specs" / f"{name}.yaml"))

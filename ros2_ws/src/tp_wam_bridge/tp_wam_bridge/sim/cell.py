@@ -123,7 +123,7 @@ class SimCell:
     # -------------------------------------------------------------------- outputs
     def scene_state(self) -> SceneState:
         """The true scene now (privileged: what only the simulator knows), the spec's `scene.joints` in order."""
-        return SceneState(self.t_s, self.scene_names, scene_state(self.scene)[self._scene_columns])
+        return SceneState(self.t_s, self.scene_names, scene_state(self.scene, *self.tool_pose())[self._scene_columns])
 
     def applied_hand_command(self) -> HandCommandData:
         return self.hand.command

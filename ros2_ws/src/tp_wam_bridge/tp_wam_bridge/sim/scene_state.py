@@ -9,6 +9,13 @@ continuous 6-D rotation representation of Zhou et al., CVPR 2019) rather than a 
 +-pi (a network sees a jump of 2 pi between two nearly equal poses) and says nothing once the mug is tilted or
 fallen, while the unit vectors are continuous in the pose and bounded in [-1, 1]. The peg direction is
 (cos, sin) of its yaw for the same reason. Positions are world coordinates [m]; the mug's is its bottom centre.
+
+The relative values at the end are the same scene seen from where it matters, as Robomimic's `object` keys
+carry `gripper_to_cube_pos` beside the cube's pose: the hand's grasp point in the mug's frame (the quantities
+the grasp check reads), the mug's bottom from the coaster (place) and the handle hole's centre in the peg's
+frame (along from the trunk's surface, across, above the peg's axis: what the hang check reads). A policy in
+joint space would otherwise have to learn the arm's forward kinematics to within the 1.5 cm the hang allows.
+The built-in specs keep the world values only; `cell_sim_privileged_relative` adds these.
 """
 
 from __future__ import annotations
@@ -24,11 +31,14 @@ SCENE_STATE_NAMES = (
     "coaster_x", "coaster_y",                        # coaster centre [m] (place; 0 otherwise)
     "peg_x", "peg_y", "peg_z",                       # peg root on the tree's axis [m] (hang; 0 otherwise)
     "peg_dir_x", "peg_dir_y",                        # (cos, sin) of the peg's yaw (hang; 0 otherwise)
+    "grasp_in_mug_x", "grasp_in_mug_y", "grasp_in_mug_z",  # the hand's grasp point in the mug frame [m]
+    "mug_from_coaster_x", "mug_from_coaster_y",      # mug bottom centre minus coaster centre [m] (place; 0 otherwise)
+    "hole_along_peg", "hole_across_peg", "hole_above_peg",  # handle hole in the peg frame [m] (hang; 0 otherwise)
 )
 
 
-def scene_state(scene) -> np.ndarray:
-    """The values of SCENE_STATE_NAMES for a `TaskScene` now, float64 (16,)."""
+def scene_state(scene, tool_pos: np.ndarray, tool_rot: np.ndarray) -> np.ndarray:
+    """The values of SCENE_STATE_NAMES for a `TaskScene` now and the follower's tool pose, float64 (24,)."""
     out = np.zeros(len(SCENE_STATE_NAMES))
     out[0:3] = scene.mug_pos
     out[3:6] = scene.mug_rot[:, 0]
@@ -39,6 +49,12 @@ def scene_state(scene) -> np.ndarray:
     if scene.has_tree:
         out[11:14] = scene.peg_origin
         out[14:16] = scene.peg_axis[:2]
+    out[16:19] = scene.mug_rot.T @ (scene.grasp_point(tool_pos, tool_rot) - scene.mug_pos)
+    if coaster is not None:
+        out[19:21] = scene.mug_pos[:2] - coaster[:2]
+    if scene.has_tree:
+        hang = scene.hang_check().values
+        out[21:24] = hang["along_m"], hang["lateral_m"], hang["vertical_m"]
     return out
 
 
