@@ -16,6 +16,7 @@ from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.control.config import ExecutorConfig
 from tp_wam_bridge.sim.config import SimCellConfig
+from tp_wam_bridge.sim.teleoperator import TeleoperatorConfig
 
 METHODS = ("temporal", "cfm", "ddpm")
 METHOD_LABELS = {"temporal": "TP", "cfm": "CFM", "ddpm": "DDPM"}
@@ -34,10 +35,18 @@ class DemosConfig:
     # always (the bags then also train a cameras policy), `skip` never. Without them a demo writes 36x fewer
     # bytes and runs 1.3x faster with two workers on two cores (docs/benchmarks.md).
     cameras: Literal["auto", "record", "skip"] = "auto"
+    # The scripted operator (sim/teleoperator.py; `style` above overrides its own), e.g. `teleop:
+    # {hang_approach_offset_m: 0.03}`: on hang it arrives off the peg's axis and corrects (docs/results.md).
+    teleop: TeleoperatorConfig = field(default_factory=TeleoperatorConfig)
 
     def validate(self) -> None:
         if self.episodes < 1:
             raise ConfigError("episodes", f"must be >= 1, got {self.episodes}")
+        if self.teleop.style != TeleoperatorConfig().style:
+            raise ConfigError("teleop.style", f"{self.teleop.style!r}: the demos' style is `demos.style`")
+        if self.teleop.hang_approach_offset_m < 0:
+            raise ConfigError("teleop.hang_approach_offset_m",
+                              f"must be >= 0, got {self.teleop.hang_approach_offset_m}")
         if self.cameras not in ("auto", "record", "skip"):
             raise ConfigError("cameras", f"must be auto, record or skip, got {self.cameras!r}")
 

@@ -12,6 +12,7 @@ Layout under the output folder: `<kind dir>/<stage name>/...` (demos/, data/, tr
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import sys
@@ -29,6 +30,7 @@ from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import atomic_write_text, read_mapping, save_json, save_yaml, to_dict
 from tp_wam_bridge.control.config import BridgeConfig
 from tp_wam_bridge.sim.config import DEFAULT_TASK, SimCellConfig
+from tp_wam_bridge.sim.teleoperator import TeleoperatorConfig
 
 TOOLS = Path(__file__).resolve().parents[5] / "tools"  # the checkout's tools/ (editable install)
 
@@ -144,7 +146,12 @@ class StageGraph:
 
     # ------------------------------------------------------------------------------------------ stage kinds
     def demos(self, name: str, cfg: DemosConfig, folder: Path) -> Stage:
-        fp = fingerprint("demos", self.spec, to_dict(cfg), self._sim_record())
+        record = to_dict(cfg)
+        teleop = dataclasses.replace(cfg.teleop, style=cfg.style)  # the demos' style is DemosConfig's
+        if cfg.teleop == TeleoperatorConfig():
+            del record["teleop"]  # the default operator: runs from before the option keep their fingerprints
+        fp = fingerprint("demos", self.spec, record, self._sim_record())
+        teleop_path = self.out / "teleop_config.yaml"
 
         def build(stage: Stage) -> Job:
             partial = folder.with_name(folder.name + ".partial")
@@ -156,10 +163,12 @@ class StageGraph:
                     shutil.rmtree(folder)
                 partial.parent.mkdir(parents=True, exist_ok=True)
                 self._write_sim_config()
+                save_yaml(teleop, teleop_path)
 
             argv = tool("sim_demos.py") + ["--episodes", str(cfg.episodes), "--style", cfg.style, "--out",
                                            str(partial), "--seed", str(cfg.seed), "--workers", str(cfg.workers),
-                                           "--spec", self.spec, *self._sim_args()]
+                                           "--spec", self.spec, "--teleop-config", str(teleop_path),
+                                           *self._sim_args()]
             if not cfg.records_cameras(load_cell_spec(self.spec)):
                 argv.append("--no-cameras")
             mark = self._marker(stage)

@@ -71,6 +71,11 @@ class TeleoperatorConfig:
     transport_clearance_m: float = 0.05  # above the peg while crossing to it (mh high arc: + 0.1)
     pre_hang_m: float = 0.06  # before the peg's tip, on its axis
     hang_depth_m: float = 0.065  # hole centre along the peg from the trunk (ph)
+    # hang, ph: the operator arrives before the peg's tip with the handle's hole off the peg's axis by up to this
+    # much across and half as much vertically (uniform, drawn per episode), then lines it up and slides it on;
+    # 0: on the axis at once. A person sighting the peg from the side corrects such an offset; demos that show
+    # the correction teach a policy to correct its own (as DART's injected noise, Laskey et al., CoRL 2017).
+    hang_approach_offset_m: float = 0.0
     grasp_height_m: float = 0.055  # on the handle bar above the mug's bottom (ph)
     retreat_m: float = 0.10
     grasp_velocity_rad_s: float = 1.2
@@ -158,6 +163,7 @@ class Strategy:
     coaster_offset_m: tuple[float, float] = (0.0, 0.0)  # place: aim point off the coaster's centre
     release_height_m: float = 0.008  # place: mug bottom above the table when letting go
     rise_first: bool = False  # place: after letting go, rise clear of the rim first (else back out first)
+    approach_rise_m: float = 0.0  # hang: vertical offset of the pre-hang point
 
 
 class ScriptedTeleoperator:
@@ -208,8 +214,13 @@ class ScriptedTeleoperator:
             return self._draw_place_strategy()
         c, r = self.config, self.rng
         if self.style == "ph":
-            return Strategy(c.grasp_height_m, False, False, 0.0, c.hang_depth_m,
-                            float(np.clip(r.normal(1.0, 0.05), 0.9, 1.1)), "ph")
+            speed = float(np.clip(r.normal(1.0, 0.05), 0.9, 1.1))
+            across = rise = 0.0
+            if c.hang_approach_offset_m > 0:  # drawn after the speed: without it the ph stream is unchanged
+                across = float(r.uniform(-1.0, 1.0) * c.hang_approach_offset_m)
+                rise = float(r.uniform(-0.5, 0.5) * c.hang_approach_offset_m)
+            return Strategy(c.grasp_height_m, False, False, across, c.hang_depth_m, speed, "ph",
+                            approach_rise_m=rise)
         mug = self.cell_config.scene.mug
         high = bool(r.random() < 0.5)
         flip = bool(r.random() < 0.5)
@@ -499,7 +510,7 @@ class ScriptedTeleoperator:
 
         hole_in = origin + axis * (tree.trunk_radius_m + st.hang_depth_m)
         beyond_tip = tree.trunk_radius_m + tree.peg_length_m + c.pre_hang_m
-        hole_pre = origin + axis * beyond_tip + across * st.approach_offset_m
+        hole_pre = origin + axis * beyond_tip + across * st.approach_offset_m + np.array([0.0, 0.0, st.approach_rise_m])
         lift = grasp_pt + np.array([0.0, 0.0, c.lift_m])
         clearance = c.transport_clearance_m + (0.10 if st.high_arc else 0.0)
         cross = grasp_for_hole(hole_pre) + np.array([0.0, 0.0, clearance])

@@ -1,0 +1,13 @@
+# hang6k_rel_s0.yaml with demos whose operator arrives off the peg's axis (up to 3 cm across, 1.5 cm vertically)
+# and lines the handle up before sliding it on: demos that show the correction the policy's own error needs.
+spec: cell_sim_privileged_relative
+demos: {episodes: 150, teleop: {hang_approach_offset_m: 0.03}}
+training:
+  steps: 6000
+  seed: 0
+  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0}
+student: null
+replay_episodes: 0
+runs:
+  - {method: temporal, nfe: 10, episodes: 30, outcome_videos: true, contact_sheet: true}
+  - {method: temporal, nfe: 1, episodes: 30}
