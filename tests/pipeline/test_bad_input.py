@@ -187,3 +187,37 @@ def test_demos_record_the_cameras_only_for_a_policy_that_looks_through_one(tmp_p
     assert "--no-cameras" not in demos_argv(keep)
     with pytest.raises(ConfigError, match="cameras"):
         dataclasses.replace(quick, demos=DemosConfig(episodes=3, cameras="skip")).validate()
+
+
+def test_demos_teleop_reaches_the_demo_writer_and_only_a_changed_operator_redoes_the_demos(tmp_path):
+    """demos.teleop: written as the demos' TeleoperatorConfig (sim_demos.py --teleop-config, the style from
+    demos.style); the default operator keeps the demos stage's fingerprint of before the option; bad values are
+    refused naming the key."""
+    import dataclasses
+    from pathlib import Path
+
+    from tp_policy_node.pipeline.config import DemosConfig, quick_config
+    from tp_policy_node.pipeline.main_job import MainJob
+    from tp_wam_bridge.config_io import load_yaml, to_dict
+    from tp_wam_bridge.sim.teleoperator import TeleoperatorConfig
+
+    def demos_stage(cfg, out):
+        job = MainJob(cfg, out, echo=lambda _m: None)
+        jobs = {j.name: j for j in job.plan()}
+        return job.graph, job.graph.stages["demos"], jobs["demos"]
+
+    quick = quick_config()
+    graph, stage, _ = demos_stage(quick, tmp_path / "a")
+    before = {k: v for k, v in to_dict(quick.demos).items() if k != "teleop"}  # the record before the option
+    assert stage.fingerprint == fingerprint("demos", quick.spec, before, graph._sim_record())
+    offset = dataclasses.replace(quick, demos=dataclasses.replace(
+        quick.demos, style="mh", teleop=TeleoperatorConfig(hang_approach_offset_m=0.03)))
+    _, stage2, job2 = demos_stage(offset, tmp_path / "b")
+    assert stage2.fingerprint != stage.fingerprint
+    path = Path(job2.argv[job2.argv.index("--teleop-config") + 1])
+    job2.prepare()
+    assert load_yaml(TeleoperatorConfig, path) == TeleoperatorConfig(style="mh", hang_approach_offset_m=0.03)
+    with pytest.raises(ConfigError, match="teleop.style"):
+        DemosConfig(teleop=TeleoperatorConfig(style="mh")).validate()
+    with pytest.raises(ConfigError, match="teleop.hang_approach_offset_m"):
+        DemosConfig(teleop=TeleoperatorConfig(hang_approach_offset_m=-0.01)).validate()

@@ -111,6 +111,27 @@ def test_mh_operator_uses_distinct_strategies_and_succeeds(sim_spec, sim_config)
     assert res.success, f"{res.reason} {res.events} {res.operator_log}"
 
 
+def test_ph_operator_off_the_peg_axis_lines_up_and_hangs(sim_spec, sim_config):
+    """hang_approach_offset_m: the ph operator arrives off the peg's axis (within the bounds, both sides) and
+    still hangs the mug; 0 draws the ph strategy of before, the episode's other choices are the same."""
+    def strategy(seed, offset_m):
+        cell = SimCell(sim_config, sim_spec, seed=seed)
+        return ScriptedTeleoperator(TeleoperatorConfig(hang_approach_offset_m=offset_m), sim_config,
+                                    cell.follower_model, cell.leader_model, cell.layout, seed, cell.follower.q).strategy
+
+    off = {seed: strategy(seed, 0.03) for seed in range(8)}
+    for seed, st in off.items():
+        plain = strategy(seed, 0.0)
+        assert plain.approach_offset_m == plain.approach_rise_m == 0.0 and plain.name == "ph"
+        assert st.speed_scale == plain.speed_scale and st.name == "ph"
+        assert abs(st.approach_offset_m) <= 0.03 and abs(st.approach_rise_m) <= 0.015
+    across = [st.approach_offset_m for st in off.values()]
+    assert min(across) < -0.005 and max(across) > 0.005
+    for seed in (int(np.argmin(across)), int(np.argmax(across))):
+        res = run_episode(seed, sim_spec, sim_config, TeleoperatorConfig(hang_approach_offset_m=0.03), bag_path=None)
+        assert res.success, f"seed {seed}: {res.reason} {res.events} {res.operator_log}"
+
+
 def test_unreachable_plan_fails_the_episode_with_a_reason(sim_spec, sim_config):
     far = dataclasses.replace(sim_config, scene=dataclasses.replace(SceneConfig(), mug_x_m=(1.6, 1.7)))
     res = run_episode(0, sim_spec, far, TeleoperatorConfig(), bag_path=None)
