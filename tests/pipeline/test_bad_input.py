@@ -221,3 +221,8 @@ def test_demos_teleop_reaches_the_demo_writer_and_only_a_changed_operator_redoes
         DemosConfig(teleop=TeleoperatorConfig(style="mh")).validate()
     with pytest.raises(ConfigError, match="teleop.hang_approach_offset_m"):
         DemosConfig(teleop=TeleoperatorConfig(hang_approach_offset_m=-0.01)).validate()
+    # The report's Demos line names what differs from the default operator (and nothing for the default).
+    from tp_policy_node.pipeline.report import _operator_changes
+
+    assert "{'hang_approach_offset_m': 0.03} (`demos.teleop`)" in _operator_changes(offset.demos)
+    assert _operator_changes(quick.demos) == ""

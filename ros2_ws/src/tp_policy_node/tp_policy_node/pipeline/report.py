@@ -19,8 +19,9 @@ from pathlib import Path
 from tp_policy_node.evaluation.machine import machine_info
 from tp_policy_node.pipeline.config import METHOD_LABELS, SERIES_LABELS, STUDENT_SERIES
 from tp_wam_bridge.cell_spec import load_cell_spec
-from tp_wam_bridge.config_io import ConfigError, atomic_write_text
+from tp_wam_bridge.config_io import ConfigError, atomic_write_text, to_dict
 from tp_wam_bridge.sim.scene import PHASES
+from tp_wam_bridge.sim.teleoperator import TeleoperatorConfig
 
 
 def _read_json(path: Path) -> dict | None:
@@ -28,6 +29,13 @@ def _read_json(path: Path) -> dict | None:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def _operator_changes(demos) -> str:
+    """The scripted operator's settings that differ from the default (demos.teleop), for the Demos line."""
+    mine, default = to_dict(demos.teleop), to_dict(TeleoperatorConfig())
+    changed = {k: v for k, v in mine.items() if v != default[k] and k != "style"}
+    return f"; the operator differs from the default in {changed} (`demos.teleop`)" if changed else ""
 
 
 def _fmt(x, digits: int = 2, unit: str = "") -> str:
@@ -298,7 +306,7 @@ def write_report(job, command: str | None = None) -> Path:
     add(f"- **Observation**: {observation}.")
     add(f"- **Demos**: {demos.get('written', '?')} scripted-teleoperator demos, style `{cfg.demos.style}`, scene "
         f"seeds {demos.get('first_seed', cfg.demos.seed)}.. ({len(skipped)} unsuccessful attempts skipped), "
-        f"{_fmt(demos.get('sim_s'), 0)} s simulated; ROS 2 bags (MCAP) in `demos/`.")
+        f"{_fmt(demos.get('sim_s'), 0)} s simulated; ROS 2 bags (MCAP) in `demos/`{_operator_changes(cfg.demos)}.")
     totals = conv.get("totals", {})
     add(f"- **Dataset**: `data/demos.hdf5`, {totals.get('demos', '?')} demos, {totals.get('ticks', '?')} ticks on "
         f"the {cfg.spec} spec's policy grid ({observation_kind(cfg.spec)}; tools/convert_bags.py).")
