@@ -9,7 +9,7 @@ from tp_wam_bridge.msgs.convert import HandCommandData
 from tp_wam_bridge.sim.config import HandSimConfig
 from tp_wam_bridge.sim.hand import SimHand
 from tp_wam_bridge.sim.scene import rot_z
-from tp_wam_bridge.sim.scene_state import SCENE_STATE_NAMES, scene_state
+from tp_wam_bridge.sim.scene_state import HOLE_NEAR_M, SCENE_STATE_NAMES, scene_state
 
 DT = 0.002
 DOWN = np.diag([1.0, -1.0, -1.0])
@@ -138,6 +138,11 @@ def test_relative_scene_values_are_the_grasp_and_hang_geometry(parts):
         assert scene.hang_check().ok == ok
     # The grasp point stays on the bar while the mug is carried (it moves with the hand).
     np.testing.assert_allclose(v[col["grasp_in_mug_x"]], scene.config.mug.handle_reach_m, atol=1e-9)
+    # Far from the peg the hole's values stop at the near field (the world values still say where it is).
+    far = hang_pos + np.array([0.0, 0.0, 0.3])
+    scene.update(t + 2 * DT, far, hang_rot, hand)
+    v = scene_state(scene, far, hang_rot)
+    assert v[col["hole_above_peg"]] == HOLE_NEAR_M and abs(scene.hang_check().values["vertical_m"] - 0.3) < 1e-9
 
 
 def test_closing_beside_the_handle_grasps_nothing(parts):

@@ -13,8 +13,9 @@ fallen, while the unit vectors are continuous in the pose and bounded in [-1, 1]
 The relative values at the end are the same scene seen from where it matters, as Robomimic's `object` keys
 carry `gripper_to_cube_pos` beside the cube's pose: the hand's grasp point in the mug's frame (the quantities
 the grasp check reads), the mug's bottom from the coaster (place) and the handle hole's centre in the peg's
-frame (along from the trunk's surface, across, above the peg's axis: what the hang check reads). A policy in
-joint space would otherwise have to learn the arm's forward kinematics to within the 1.5 cm the hang allows.
+frame (along from the trunk's surface, across, above the peg's axis: what the hang check reads; clipped to
++-HOLE_NEAR_M). A policy in joint space would otherwise have to learn the arm's forward kinematics to within the
+1.5 cm the hang allows.
 The built-in specs keep the world values only; `cell_sim_privileged_relative` adds these.
 """
 
@@ -33,8 +34,14 @@ SCENE_STATE_NAMES = (
     "peg_dir_x", "peg_dir_y",                        # (cos, sin) of the peg's yaw (hang; 0 otherwise)
     "grasp_in_mug_x", "grasp_in_mug_y", "grasp_in_mug_z",  # the hand's grasp point in the mug frame [m]
     "mug_from_coaster_x", "mug_from_coaster_y",      # mug bottom centre minus coaster centre [m] (place; 0 otherwise)
-    "hole_along_peg", "hole_across_peg", "hole_above_peg",  # handle hole in the peg frame [m] (hang; 0 otherwise)
+    "hole_along_peg", "hole_across_peg", "hole_above_peg",  # handle hole in the peg frame [m], clipped (hang; else 0)
 )
+
+
+# The hole's values are clipped to this near field [m]: carried across the cell they span +-0.4 m, which a
+# normalizer maps to the same unit range as the last centimetres before the peg, where the hang is decided
+# (1.5 cm across; docs/results.md "`hang`: relative scene values ...").
+HOLE_NEAR_M = 0.08
 
 
 def scene_state(scene, tool_pos: np.ndarray, tool_rot: np.ndarray) -> np.ndarray:
@@ -54,7 +61,8 @@ def scene_state(scene, tool_pos: np.ndarray, tool_rot: np.ndarray) -> np.ndarray
         out[19:21] = scene.mug_pos[:2] - coaster[:2]
     if scene.has_tree:
         hang = scene.hang_check().values
-        out[21:24] = hang["along_m"], hang["lateral_m"], hang["vertical_m"]
+        hole = np.array([hang["along_m"], hang["lateral_m"], hang["vertical_m"]])
+        out[21:24] = np.clip(hole, -HOLE_NEAR_M, HOLE_NEAR_M)
     return out
 
 

@@ -1,0 +1,13 @@
+# hang6k_rel_off_s0.yaml with the hole values clipped to the near field (scene_state.HOLE_NEAR_M, 8 cm) and the
+# operator up to 4 cm off the axis (the policies above arrived 4-5 cm off it).
+spec: cell_sim_privileged_relative
+demos: {episodes: 150, teleop: {hang_approach_offset_m: 0.04}}
+training:
+  steps: 6000
+  seed: 0
+  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0}
+student: null
+replay_episodes: 0
+runs:
+  - {method: temporal, nfe: 10, episodes: 30, outcome_videos: true, contact_sheet: true}
+  - {method: temporal, nfe: 1, episodes: 30}
