@@ -314,3 +314,30 @@ def test_demos_without_cameras_convert_to_the_same_privileged_dataset(place_demo
     with pytest.raises(ValueError, match="conditions the policy on cameras"):
         write_demos(tmp_path / "refused", episodes=1, style="ph", seed=0, spec=_small("cell_sim"),
                     sim_config=PLACE, cameras=False)
+
+
+def test_scene_trace_of_a_closed_loop_episode(priv_ckpt, priv_spec, tool):
+    """evaluation/trace.py: values the spec does not read (computed from the same scene) every `every_s` of a real
+    episode, with the phase; tools/trace_scene.py prints them and names an unknown value."""
+    from tp_policy_node.evaluation.trace import trace_episode
+    from tp_wam_bridge.sim.scene import TASK_PHASES
+
+    cfg = EvalConfig(episodes=1, max_episode_s=1.0, latency="fixed", fixed_latency_s=0.05, transport_every=0,
+                     contact_sheet_episode=None, nfe=2)
+    names = ("mug_z", "grasp_in_mug_z", "hole_across_peg")
+    result, rows = trace_episode(load_policy(priv_ckpt, priv_spec), priv_spec, 100_000, cfg, PLACE,
+                                 load_bridge_config(), names, every_s=0.1)
+    assert result.error is None and result.chunks > 0
+    t = np.array([r.t_s for r in rows])
+    assert len(rows) >= 9 and np.allclose(np.diff(t), 0.1, atol=0.021)  # on the 50 Hz scene stream
+    z = np.array([r.values[0] for r in rows])
+    np.testing.assert_allclose(z[0], PLACE.scene.table_height_m)  # the mug on the table at the start
+    assert all(r.values[2] == 0.0 for r in rows)  # no peg in the place scene
+    assert len({float(r.values[1]) for r in rows}) > 1  # the hand moves against the mug
+    assert {r.phase for r in rows} <= set(TASK_PHASES["place"])
+    with pytest.raises(ValueError, match="nope"):
+        trace_episode(load_policy(priv_ckpt, priv_spec), priv_spec, 100_000, cfg, PLACE, load_bridge_config(),
+                      ("nope",))
+    proc = tool("trace_scene.py", "--ckpt", str(priv_ckpt), "--seeds", "100000", "--values", "nope",
+                "--task", "place")
+    assert proc.returncode == 2 and "nope" in proc.stderr
