@@ -27,6 +27,8 @@ def test_all_tp_msgs_types_registered(typestore):
         "tp_msgs/msg/ActionChunk",
         "tp_msgs/msg/ArbitrationState",
         "tp_msgs/msg/HandCommand",
+        "tp_msgs/msg/PolicyStatus",
+        "tp_msgs/msg/TaskStatus",
         "tp_msgs/srv/SetMode_Request",
         "tp_msgs/srv/SetMode_Response",
         "tp_msgs/srv/SetMode_Event",
@@ -203,6 +205,24 @@ def test_arbitration_state_round_trip(typestore, factory):
     )
     back = cv.msg_to_arbitration(cdr_round_trip(typestore, cv.arbitration_to_msg(factory, state)))
     assert back == state
+
+
+def test_policy_status_round_trip(typestore, factory):
+    status = cv.PolicyStatusData(stamp_s=3.25, tick=41, published=False, last_sequence=5, replan="execute",
+                                 time_left_s=0.35, replan_lead_s=0.13, expected_delay_s=0.03,
+                                 problem="stale input follower (/follower/joint_states)")
+    back = cv.msg_to_policy_status(cdr_round_trip(typestore, cv.policy_status_to_msg(factory, status)))
+    assert back == status
+    none_yet = cv.PolicyStatusData(1.0, 0, False, -1, "tick", float("nan"), 0.1, float("nan"))
+    back = cv.msg_to_policy_status(cdr_round_trip(typestore, cv.policy_status_to_msg(factory, none_yet)))
+    assert back.last_sequence == -1 and np.isnan(back.time_left_s) and np.isnan(back.expected_delay_s)
+
+
+def test_task_status_round_trip(typestore, factory):
+    status = cv.TaskStatusData(stamp_s=12.5, task="place", seed=100003, phase="placed", phase_index=4,
+                               mug_state="on_table", success_now=True, done=True, success=True,
+                               end_reason="mug placed on the coaster", elapsed_s=12.4)
+    assert cv.msg_to_task_status(cdr_round_trip(typestore, cv.task_status_to_msg(factory, status))) == status
 
 
 def test_set_mode_round_trip(typestore, factory):

@@ -10,6 +10,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ActionChunk.msg"
   "msg/ArbitrationState.msg"
   "msg/HandCommand.msg"
+  "msg/PolicyStatus.msg"
+  "msg/TaskStatus.msg"
   "srv/SetMode.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )

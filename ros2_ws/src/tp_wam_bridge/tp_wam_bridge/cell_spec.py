@@ -176,6 +176,8 @@ class TopicsSpec:
     action_chunk: str = "/tp/action_chunk"
     arbitration: str = "/tp/arbitration"
     set_mode: str = "/tp/set_mode"
+    policy_status: str = "/tp/policy_status"  # the policy node's tick (tp_msgs/PolicyStatus): its liveness
+    task_status: str = "/sim/task_status"  # the simulated cell's task check (tp_msgs/TaskStatus; sim only)
 
 
 @dataclass(frozen=True)

@@ -488,6 +488,102 @@ def msg_to_arbitration(msg: Any) -> ArbitrationData:
     )
 
 
+# ----------------------------------------------------------------------------------------- PolicyStatus
+@dataclass(frozen=True)
+class PolicyStatusData:
+    """tp_msgs/PolicyStatus: the policy node's tick (its liveness signal and its schedule)."""
+
+    stamp_s: float
+    tick: int
+    published: bool
+    last_sequence: int  # -1: none yet
+    replan: str
+    time_left_s: float
+    replan_lead_s: float
+    expected_delay_s: float
+    problem: str = ""
+
+
+def policy_status_to_msg(factory: MessageFactory, status: PolicyStatusData) -> Any:
+    return factory.make(
+        "tp_msgs/msg/PolicyStatus",
+        header=make_header(factory, status.stamp_s),
+        tick=int(status.tick),
+        published=bool(status.published),
+        last_sequence=int(status.last_sequence),
+        replan=str(status.replan),
+        time_left_s=float(status.time_left_s),
+        replan_lead_s=float(status.replan_lead_s),
+        expected_delay_s=float(status.expected_delay_s),
+        problem=str(status.problem),
+    )
+
+
+def msg_to_policy_status(msg: Any) -> PolicyStatusData:
+    return PolicyStatusData(
+        stamp_s=stamp_to_s(msg.header.stamp),
+        tick=int(msg.tick),
+        published=bool(msg.published),
+        last_sequence=int(msg.last_sequence),
+        replan=str(msg.replan),
+        time_left_s=float(msg.time_left_s),
+        replan_lead_s=float(msg.replan_lead_s),
+        expected_delay_s=float(msg.expected_delay_s),
+        problem=str(msg.problem),
+    )
+
+
+# ----------------------------------------------------------------------------------------- TaskStatus
+@dataclass(frozen=True)
+class TaskStatusData:
+    """tp_msgs/TaskStatus: the simulated cell's task as the scene judges it."""
+
+    stamp_s: float
+    task: str
+    seed: int
+    phase: str
+    phase_index: int
+    mug_state: str
+    success_now: bool
+    done: bool
+    success: bool
+    end_reason: str
+    elapsed_s: float
+
+
+def task_status_to_msg(factory: MessageFactory, status: TaskStatusData) -> Any:
+    return factory.make(
+        "tp_msgs/msg/TaskStatus",
+        header=make_header(factory, status.stamp_s),
+        task=str(status.task),
+        seed=int(status.seed),
+        phase=str(status.phase),
+        phase_index=int(status.phase_index),
+        mug_state=str(status.mug_state),
+        success_now=bool(status.success_now),
+        done=bool(status.done),
+        success=bool(status.success),
+        end_reason=str(status.end_reason),
+        elapsed_s=float(status.elapsed_s),
+    )
+
+
+def msg_to_task_status(msg: Any) -> TaskStatusData:
+    return TaskStatusData(
+        stamp_s=stamp_to_s(msg.header.stamp),
+        task=str(msg.task),
+        seed=int(msg.seed),
+        phase=str(msg.phase),
+        phase_index=int(msg.phase_index),
+        mug_state=str(msg.mug_state),
+        success_now=bool(msg.success_now),
+        done=bool(msg.done),
+        success=bool(msg.success),
+        end_reason=str(msg.end_reason),
+        elapsed_s=float(msg.elapsed_s),
+    )
+
+
 # ----------------------------------------------------------------------------------------- SetMode
 @dataclass(frozen=True)
 class SetModeRequest:

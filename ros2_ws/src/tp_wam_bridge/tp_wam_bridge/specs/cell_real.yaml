@@ -74,3 +74,4 @@ topics:
   action_chunk: /tp/action_chunk
   arbitration: /tp/arbitration
   set_mode: /tp/set_mode
+  policy_status: /tp/policy_status
