@@ -50,7 +50,8 @@ class KinematicCell:
     """A plant that reaches every commanded follower setpoint exactly (perfect position tracking).
 
     Lets the tests check the bridge's setpoint logic without dynamics in the way; the leader is scripted
-    (`leader_q`) and can be frozen to cut the link. Real dynamics are tested with the simulated cell.
+    (`leader_q`) and can be frozen to cut the link. A live policy node is beside it: its status reaches the
+    bridge at 10 Hz until `policy_alive` is set False. Real dynamics are tested with the simulated cell.
     """
 
     def __init__(self, q0, period_s: float = 0.002):
@@ -62,6 +63,7 @@ class KinematicCell:
         self.dql = np.zeros(7)
         self.leader_stamp = 0.0
         self.leader_frozen = False
+        self.policy_alive = True
         self.commands = []
         self.states = []
 
@@ -81,6 +83,8 @@ class KinematicCell:
             self.dql = (q - self.ql) / self.period_s
             self.ql = q.copy()
         st = self.state()
+        if self.policy_alive and abs(self.t * 10 - round(self.t * 10)) < 1e-6:
+            core.on_policy_status(self.t)
         cmd = core.control(st)
         self.states.append(st)
         self.commands.append(cmd)

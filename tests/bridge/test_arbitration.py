@@ -28,13 +28,11 @@ def hold_chunk(t_s, q, sequence=0):
     return ChunkData(t_s, FOLLOWER_JOINTS, rows, 0.1, 2, 8, sequence, 0.02)
 
 
-def test_stale_chunk_holds_without_a_jump(make_core, kinematic_cell):
-    core = make_core()
-    cell = kinematic_cell(READY_Q)
-    cell.run(core, 0.1, READY_Q)
+def _drift_policy(core, cell, seconds):
+    """10 Hz chunks of a slow drift on J1 for `seconds`, the bridge in POLICY; returns the last chunk's stamp."""
     core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
     last_chunk_t = None
-    for k in range(10):  # 1 s of chunks at 10 Hz, a slow drift on J1
+    for k in range(int(round(seconds * 10))):
         last_chunk_t = cell.t
         q = READY_Q + np.array([0.05, 0, 0, 0, 0, 0, 0]) * k * 0.1
         chunk = ChunkData(cell.t, FOLLOWER_JOINTS, q + np.outer(np.arange(16) - 1, [0.005, 0, 0, 0, 0, 0, 0]),
@@ -42,26 +40,66 @@ def test_stale_chunk_holds_without_a_jump(make_core, kinematic_cell):
         core.on_chunk(chunk)
         cell.run(core, 0.1, lambda t: cell.qf)
     assert core.mode == Mode.POLICY
-    # The policy stops: the chunk goes stale 0.5 s after its observation, the next 10 Hz step holds.
+    return last_chunk_t
+
+
+def _run_until_hold(core, cell, cycles):
     modes, refs, times = [], [], []
-    for _ in range(400):
+    for _ in range(cycles):
         st, cmd = cell.step(core, cell.qf)
         modes.append(core.mode)
         refs.append(cmd.follower.q_ref_rad.copy())
         times.append(st.t_s)
     modes, refs, times = np.array(modes), np.array(refs), np.array(times)
-    hold_at = times[np.argmax(modes == Mode.HOLD)]
-    timeout = CFG.executor.chunk_timeout_s
-    assert last_chunk_t + timeout < hold_at <= last_chunk_t + timeout + 0.1 + 1e-9
+    assert (modes == Mode.HOLD).any(), core.arbitration_state().reason
+    return times[np.argmax(modes == Mode.HOLD)], refs
+
+
+def test_a_used_up_chunk_holds_without_a_jump(make_core, kinematic_cell):
+    """The policy node lives on but stops sending chunks: the bridge plays the last chunk's 8 executed rows (and
+    its further rows for the grace), then holds at the next 10 Hz step, with the reason published."""
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    cell.run(core, 0.1, READY_Q)
+    last_chunk_t = _drift_policy(core, cell, 1.0)
+    hold_at, refs = _run_until_hold(core, cell, 700)
+    used_up = last_chunk_t + 8 * 0.1 + CFG.executor.used_up_grace_s  # the 8th executed row, then the grace
+    assert used_up < hold_at <= used_up + 0.1 + 1e-9
     arb = core.arbitration_state()
     assert arb.mode == Mode.HOLD and arb.requested_mode == Mode.POLICY
-    assert re.fullmatch(r"chunk stale: age 0\.[56]\d s > 0\.50 s", arb.reason), arb.reason
+    assert re.fullmatch(r"chunk used up: its executed rows ended 0\.[23]\d s ago with no successor \(grace 0\.20 s\)",
+                        arb.reason), arb.reason
     # No setpoint jump, and the arm comes to rest.
     assert np.max(np.abs(np.diff(refs, axis=0))) < 0.005
     assert np.max(np.abs(refs[-1] - refs[-20])) < 1e-9
     # A fresh chunk resumes the policy.
     core.on_chunk(hold_chunk(cell.t, cell.qf, sequence=99))
     cell.step(core, cell.qf)
+    assert core.mode == Mode.POLICY
+
+
+def test_a_silent_policy_node_holds_within_half_a_second(make_core, kinematic_cell):
+    """The policy node dies right after a chunk whose executed rows last 0.8 s: its status stops, and the bridge
+    holds within policy_timeout_s of the last status (checked every cycle), before the rows run out."""
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    cell.run(core, 0.1, READY_Q)
+    last_chunk_t = _drift_policy(core, cell, 1.0)
+    cell.policy_alive = False
+    last_status_t = max(s.t_s for s in cell.states if abs(s.t_s * 10 - round(s.t_s * 10)) < 1e-6)
+    hold_at, refs = _run_until_hold(core, cell, 400)
+    timeout = CFG.arbitration.policy_timeout_s
+    assert last_status_t + timeout < hold_at <= last_status_t + timeout + cell.period_s + 1e-9
+    assert hold_at - last_status_t <= 0.5 and hold_at < last_chunk_t + 0.8  # rows were left: liveness held it
+    arb = core.arbitration_state()
+    assert re.fullmatch(r"policy node silent: no policy status for 0\.4\d s \(limit 0\.40 s\)", arb.reason), arb.reason
+    assert np.max(np.abs(np.diff(refs, axis=0))) < 0.005
+    # Chunks alone do not bring POLICY back: the node must be alive.
+    core.on_chunk(hold_chunk(cell.t, cell.qf, sequence=99))
+    cell.run(core, 0.2, lambda t: cell.qf)
+    assert core.mode == Mode.HOLD
+    cell.policy_alive = True
+    cell.run(core, 0.2, lambda t: cell.qf)
     assert core.mode == Mode.POLICY
 
 
@@ -95,6 +133,7 @@ def test_operator_takeover_hands_the_arm_to_teleop(make_core, sim_spec):
 
     def policy(run, t):  # a policy that wants the arm to stay put, with 20 ms of inference latency
         chunk = hold_chunk(t, READY_Q, next(seq))
+        core.on_policy_status(t)
         run.schedule(t + 0.02, lambda: core.on_chunk(chunk))
 
     runner.add_periodic(0.1, policy)
@@ -202,10 +241,29 @@ def test_decide_mode_priorities():
     assert (mode, req) == (Mode.TELEOP, Mode.TELEOP)
     assert decide_mode(Mode.TELEOP, False, ArbitrationInputs(**{**base, "leader_linked": False}))[0] == Mode.HOLD
     assert decide_mode(Mode.HOLD, False, ArbitrationInputs(**base))[0] == Mode.HOLD
+    # Receding horizon: the chunk's executed rows, the policy node's liveness, the age bound.
+    live = {**base, "chunk_time_left_s": 0.3, "used_up_grace_s": 0.2, "policy_silent_s": 0.1, "policy_timeout_s": 0.4}
+    assert decide_mode(Mode.POLICY, False, ArbitrationInputs(**live))[0] == Mode.POLICY
+    assert decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**live, "chunk_time_left_s": -0.15}))[0] == Mode.POLICY
+    mode, reason, _ = decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**live, "chunk_time_left_s": -0.25}))
+    assert mode == Mode.HOLD and reason.startswith("chunk used up")
+    mode, reason, _ = decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**live, "policy_silent_s": 0.45}))
+    assert mode == Mode.HOLD and reason.startswith("policy node silent")
+    mode, reason, _ = decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**live, "policy_silent_s": float("inf")}))
+    assert mode == Mode.HOLD and "no policy status received yet" in reason
+    off = {**live, "policy_silent_s": float("inf"), "policy_timeout_s": 0.0}  # liveness check off
+    assert decide_mode(Mode.POLICY, False, ArbitrationInputs(**off))[0] == Mode.POLICY
+    mode, reason, _ = decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**live, "chunk_age_s": 0.6}))
+    assert mode == Mode.HOLD and reason == "chunk stale: age 0.60 s > 0.50 s"
+    # An operator takeover wins over every chunk problem.
+    assert decide_mode(Mode.POLICY, False, ArbitrationInputs(**{**live, "policy_silent_s": 9.0,
+                                                                  "taken_over": True}))[0] == Mode.TELEOP
 
 
 def _swing_policy(core, st, k, names, q0, amp):
     """Every 0.1 s from step 100 a chunk that swings the arm around q0 (0.25 Hz, amplitude amp); POLICY at 110."""
+    if k % 50 == 0:
+        core.on_policy_status(st.t_s)
     if k % 50 == 0 and k >= 100:
         rows_t = st.t_s + (np.arange(16) - 1) * 0.1
         rows = q0 + amp * np.sin(2 * np.pi * 0.25 * (rows_t[:, None] - 0.2))

@@ -81,17 +81,19 @@ def test_commands_become_rt_joint_positions(factory):
 
 
 def test_bridge_runs_policy_on_the_driver_interface(factory, make_core):
-    """The bridge core on this backend: no leader (no TELEOP), POLICY streams targets, a stale chunk holds."""
+    """The bridge core on this backend: no leader (no TELEOP), POLICY streams targets, a used-up chunk holds."""
     core_io = BarrettRos2Core()
     bridge = make_core(bridge_config_for(BridgeNodeParams(backend="barrett_ros2")))
     assert not any(bridge.config.executor.ki) and not bridge.config.executor.inertia_feedforward  # position-only
     q = READY_Q.copy()
     t = 0.0
     targets = []
-    for k in range(400):
+    for k in range(600):
         t = k * 0.002
         core_io.on_joint_states(driver_joint_states(factory, t, q), receive_t_s=t)
         state = core_io.state(t)
+        if k % 50 == 0:
+            bridge.on_policy_status(t)  # the policy node lives on; it sends one chunk only
         if k == 10:
             bridge.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
             rows = np.tile(READY_Q + np.array([0.05, 0, 0, 0, 0, 0, 0]), (16, 1))
@@ -102,7 +104,8 @@ def test_bridge_runs_policy_on_the_driver_interface(factory, make_core):
         q = joints  # the driver reaches its targets (rate-limited in reality)
     assert not bridge.arbitration_state().leader_linked
     modes = [c.mode for c in bridge.mode_history()]
-    assert modes == [Mode.POLICY, Mode.HOLD]  # ran the chunk, then held when it went stale
+    assert modes == [Mode.POLICY, Mode.HOLD]  # ran the chunk, then held when its executed rows were used up
+    assert bridge.mode_history()[-1].reason.startswith("chunk used up")
     targets = np.array(targets)
     assert targets[:, 0].max() == pytest.approx(0.05, abs=1e-3)
     assert np.max(np.abs(np.diff(targets, axis=0))) < 0.01

@@ -102,6 +102,7 @@ def test_first_policy_setpoint_is_the_measured_state(make_core, sim_spec):
     state = cell.state()
     assert np.max(np.abs(state.follower.dq_rad_s)) > 0.05, "the arm should be moving"
     core.on_chunk(ramp_chunk(state.t_s, state.follower.q_rad + 0.03, velocity=np.zeros(7)))
+    core.on_policy_status(state.t_s)
     core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
     cmd = core.control(state)
     assert core.mode == Mode.POLICY
@@ -129,7 +130,7 @@ def test_first_policy_setpoint_is_the_measured_state(make_core, sim_spec):
         (lambda c: ramp_chunk(c.stamp_s, READY_Q, names=FOLLOWER_JOINTS[:6] + HAND), "malformed"),
         (lambda c: ChunkData(c.stamp_s, FOLLOWER_JOINTS + ("bhand_spread_vel", "gripper"), c.positions,
                              c.step_period_s, c.first_future_index, c.execute_steps), "malformed"),
-        (lambda c: ramp_chunk(c.stamp_s - 0.8, READY_Q), "stale"),
+        (lambda c: ramp_chunk(c.stamp_s - 1.6, READY_Q), "stale"),
         (lambda c: ramp_chunk(c.stamp_s + 0.3, READY_Q), "from_future"),
         (lambda c: ramp_chunk(c.stamp_s - 0.45, READY_Q, horizon=4, ffi=2, execute=2), "too_short"),
     ],

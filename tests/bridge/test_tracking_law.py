@@ -63,6 +63,7 @@ class Run:
         for _ in range(int(round(duration_s / self.cell.dt_s))):
             t = self.cell.t_s
             if chunks and t >= self._next_chunk_s - 1e-9:
+                self.core.on_policy_status(t)  # the policy node's tick: its liveness signal
                 self._pending.append((t + 0.02, chunk_of(target, t, self._sequence)))
                 self._sequence += 1
                 self._next_chunk_s += 0.1

@@ -2,7 +2,8 @@
 
 `decide_mode` is the whole policy, a pure function of the requested mode and the cell's condition, in priority
 order: a latched e-stop; a stale follower state; an explicit HOLD; TELEOP (needs the leader link); POLICY (an
-operator takeover hands the arm to TELEOP, a missing or stale chunk holds). The `Arbitrator` keeps the state
+operator takeover hands the arm to TELEOP; it holds without a chunk, when the policy node went silent, when the
+chunk in use is stale, and when its executed rows are used up with no successor). The `Arbitrator` keeps the state
 around it: the requested mode (SetMode), the e-stop latch (only `reset_estop` clears it), the current mode, the
 reason and time of the last change and the number of changes. The bridge core steps it at 10 Hz and at once on
 urgent events (requests, e-stop, link changes).
@@ -11,6 +12,7 @@ urgent events (requests, e-stop, link changes).
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -30,6 +32,30 @@ class ArbitrationInputs:
     chunk_timeout_s: float
     taken_over: bool
     takeover_reason: str = ""
+    # Receding horizon: time until the last executed row of the chunk in use (negative: past it; nan: none) and
+    # how long past it the chunk may still run.
+    chunk_time_left_s: float = math.nan
+    used_up_grace_s: float = math.inf
+    # Liveness of the policy node: time since its last status arrived (inf: never) and the limit (0: no check).
+    policy_silent_s: float = 0.0
+    policy_timeout_s: float = 0.0
+
+
+def chunk_problem(inputs: ArbitrationInputs) -> str | None:
+    """Why the chunk in use cannot drive the arm now (None: it can): none yet, a silent policy node, a stale chunk,
+    executed rows used up."""
+    if inputs.chunk_age_s < 0:
+        return "waiting for a first valid chunk"
+    if inputs.policy_timeout_s > 0 and not inputs.policy_silent_s <= inputs.policy_timeout_s:
+        silent = ("no policy status received yet" if math.isinf(inputs.policy_silent_s)
+                  else f"no policy status for {inputs.policy_silent_s:.2f} s")
+        return f"policy node silent: {silent} (limit {inputs.policy_timeout_s:.2f} s)"
+    if inputs.chunk_age_s > inputs.chunk_timeout_s:
+        return f"chunk stale: age {inputs.chunk_age_s:.2f} s > {inputs.chunk_timeout_s:.2f} s"
+    if inputs.chunk_time_left_s < -inputs.used_up_grace_s:
+        return (f"chunk used up: its executed rows ended {-inputs.chunk_time_left_s:.2f} s ago with no successor "
+                f"(grace {inputs.used_up_grace_s:.2f} s)")
+    return None
 
 
 @dataclass(frozen=True)
@@ -55,11 +81,9 @@ def decide_mode(requested: Mode, estop_latched: bool, inputs: ArbitrationInputs)
     # POLICY requested
     if inputs.taken_over and inputs.leader_linked:
         return Mode.TELEOP, inputs.takeover_reason or "operator takeover", Mode.TELEOP
-    if inputs.chunk_age_s < 0:
-        return Mode.HOLD, "POLICY requested: waiting for a first valid chunk", requested
-    if inputs.chunk_age_s > inputs.chunk_timeout_s:
-        return (Mode.HOLD, f"chunk stale: age {inputs.chunk_age_s:.2f} s > {inputs.chunk_timeout_s:.2f} s",
-                requested)
+    problem = chunk_problem(inputs)
+    if problem is not None:
+        return Mode.HOLD, f"POLICY requested: {problem}" if inputs.chunk_age_s < 0 else problem, requested
     return Mode.POLICY, f"POLICY: fresh chunk (age {inputs.chunk_age_s:.2f} s)", requested
 
 

@@ -12,7 +12,8 @@
   `gain_ramp_s`. Link loss zeroes the coupling and holds in the cycle it is detected.
 
 The other entry points are thread-safe (the ROS node calls them from callbacks while the loop thread runs
-`control`): `on_chunk`, `on_hand_command`, `request_mode`, `estop`, and the snapshots `arbitration_state`,
+`control`): `on_chunk`, `on_policy_status` (the policy node's liveness: POLICY holds when it stops, see
+arbitration.py), `on_hand_command`, `request_mode`, `estop`, and the snapshots `arbitration_state`,
 `applied_hand_command`, `status`. Inputs take effect at the next cycle.
 """
 
@@ -29,7 +30,7 @@ import numpy as np
 
 from tp_wam_bridge.cell_io import ArmState, CellCommand, CellState
 from tp_wam_bridge.cell_spec import CellSpec
-from tp_wam_bridge.control.arbitration import ArbitrationInputs, Arbitrator, ModeChange
+from tp_wam_bridge.control.arbitration import ArbitrationInputs, Arbitrator, ModeChange, chunk_problem
 from tp_wam_bridge.control.authority import TakeoverEstimator
 from tp_wam_bridge.control.config import BridgeConfig
 from tp_wam_bridge.control.coupling import ARM, TeleopCoupling
@@ -133,6 +134,7 @@ class BridgeCore:
         self._lock = threading.Lock()
         self._pending_chunks: deque = deque(maxlen=8)
         self._device_hand: HandCommandData | None = None
+        self._policy_status_s = -math.inf  # when the policy node's last status arrived (bridge clock)
         self._urgent = True
 
         # Cycle state.
@@ -168,6 +170,13 @@ class BridgeCore:
             self._pending_chunks.append(prepared)
         return True
 
+    def on_policy_status(self, received_s: float) -> None:
+        """The policy node's status arrived at `received_s` (the bridge's clock, not the sender's: a policy on
+        another PC may have another clock). Without one for arbitration.policy_timeout_s POLICY holds."""
+        if math.isfinite(received_s):
+            with self._lock:
+                self._policy_status_s = max(self._policy_status_s, float(received_s))
+
     def on_hand_command(self, command: HandCommandData) -> None:
         """The teleop device's hand command (/bhand/command), applied in TELEOP."""
         if not (math.isfinite(command.spread_velocity_rad_s) and math.isfinite(command.grasp_velocity_rad_s)):
@@ -179,7 +188,8 @@ class BridgeCore:
     def request_mode(self, request: SetModeRequest) -> SetModeResponse:
         with self._lock:
             arb = self._arbitration
-            fresh = 0 <= arb.chunk_age_s <= self.config.executor.chunk_timeout_s
+            t = self._t if math.isfinite(self._t) else 0.0
+            fresh = chunk_problem(self._arbitration_inputs(t)) is None
             response = self.arbitrator.request(request, arb.leader_linked, fresh)
             self._urgent = True
         log.info("SetMode %s (reset_estop=%s, %r): %s", request.mode.name, request.reset_estop, request.reason,
@@ -284,6 +294,9 @@ class BridgeCore:
 
         # ---------------------------------------------------------------- arbitration
         ta = time.perf_counter()
+        timeout = self.config.arbitration.policy_timeout_s
+        if timeout > 0 and self.arbitrator.mode == Mode.POLICY and t - self._policy_status_s > timeout:
+            urgent = True  # a silent policy node holds the arm in this cycle, not at the next 10 Hz step
         tick = t >= self._next_tick_s - 1e-9
         if tick:
             period = 1.0 / self.config.arbitration.rate_hz
@@ -440,6 +453,10 @@ class BridgeCore:
             chunk_timeout_s=self.config.executor.chunk_timeout_s,
             taken_over=self.takeover.taken_over and self._leader_engaged,
             takeover_reason=self.takeover.describe(),
+            chunk_time_left_s=self.executor.time_left_s(t),
+            used_up_grace_s=self.config.executor.used_up_grace_s,
+            policy_silent_s=t - self._policy_status_s,
+            policy_timeout_s=self.config.arbitration.policy_timeout_s,
         )
 
     def _hand_command(self, t: float, mode: Mode, device: HandCommandData | None) -> HandCommandData:

@@ -32,7 +32,8 @@ executor:
   max_velocity_rad_s: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
   max_acceleration_rad_s2: [10.0, 10.0, 10.0, 10.0, 20.0, 20.0, 20.0]
   max_jerk_rad_s3: [200.0, 200.0, 200.0, 200.0, 400.0, 400.0, 400.0]
-  chunk_timeout_s: 0.5
+  chunk_timeout_s: 1.5  # receding horizon: a chunk is in use for its 8 executed rows (0.8 s)
+  used_up_grace_s: 0.2  # HOLD this long after the last executed row without a successor
   future_tolerance_s: 0.05
   limit_tolerance_rad: 0.05
   limit_margin_rad: 0.01
@@ -66,6 +67,7 @@ arbitration:
   gain_ramp_s: 0.2
   auto_resume_teleop: true
   follower_timeout_s: 0.05
+  policy_timeout_s: 0.4  # HOLD when the policy node's status stops (killed or hung); 0: no check
 hand: {max_velocity_rad_s: null, command_timeout_s: 0.0}
 loop: {rate_hz: null, spin_s: 0.0004, record_cycles: 60000, late_threshold_s: 0.002, cpu: null, realtime_priority: null,
        gc_control: true}

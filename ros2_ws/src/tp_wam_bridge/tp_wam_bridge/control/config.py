@@ -95,7 +95,12 @@ class ExecutorConfig:
     max_acceleration_rad_s2: Vec7 = (10.0, 10.0, 10.0, 10.0, 20.0, 20.0, 20.0)
     max_jerk_rad_s3: Vec7 = (200.0, 200.0, 200.0, 200.0, 400.0, 400.0, 400.0)
     # Chunk acceptance.
-    chunk_timeout_s: float = 0.5  # a chunk older than this (now - observation stamp) is stale
+    # A chunk older than this (now - observation stamp) is stale. Receding horizon keeps a chunk in use until its
+    # K executed rows run out (0.8 s at K = 8 and 10 Hz, then the next one arrives): the bound lies above that.
+    chunk_timeout_s: float = 1.5
+    # POLICY holds once the chunk in use has had no successor for this long after its last executed row (the
+    # stream plays the chunk's own further rows meanwhile): a policy that stops replanning stops the arm.
+    used_up_grace_s: float = 0.2
     future_tolerance_s: float = 0.05  # a chunk stamped further in the future than this is refused (clock skew)
     limit_tolerance_rad: float = 0.05  # a target beyond a joint limit by more is refused; less is clamped
     limit_margin_rad: float = 0.01  # setpoints are kept this far inside the joint limits
@@ -150,6 +155,8 @@ class ExecutorConfig:
                 raise ConfigError(key, f"must be >= 0, got {getattr(self, key)}")
         if self.min_future_rows < 1:
             raise ConfigError("min_future_rows", f"must be >= 1, got {self.min_future_rows}")
+        if not (math.isfinite(self.used_up_grace_s) and self.used_up_grace_s >= 0):
+            raise ConfigError("used_up_grace_s", f"must be >= 0, got {self.used_up_grace_s}")
 
 
 def position_only(config: ExecutorConfig) -> ExecutorConfig:
@@ -196,6 +203,11 @@ class ArbitrationConfig:
     gain_ramp_s: float = 0.2  # gains move linearly from the old mode's to the new mode's over this time
     auto_resume_teleop: bool = True  # a restored link returns HOLD to TELEOP when TELEOP is requested
     follower_timeout_s: float = 0.05  # no fresh follower state for this long holds the arm
+    # POLICY holds when the policy node's status (tp_msgs/PolicyStatus, published at every 10 Hz tick) has not
+    # arrived for this long, whatever rows the chunk in use has left, checked every cycle: a killed or hung policy
+    # node stops the arm within this plus one status period of its last status, i.e. within 0.5 s of its end.
+    # 0 turns the liveness check off (chunks then need no status beside them).
+    policy_timeout_s: float = 0.4
 
     def validate(self) -> None:
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
@@ -213,6 +225,8 @@ class ArbitrationConfig:
                 raise ConfigError(key, f"must be >= 0, got {getattr(self, key)}")
         if not self.follower_timeout_s > 0:
             raise ConfigError("follower_timeout_s", f"must be > 0, got {self.follower_timeout_s}")
+        if not (math.isfinite(self.policy_timeout_s) and self.policy_timeout_s >= 0):
+            raise ConfigError("policy_timeout_s", f"must be >= 0 (0: no liveness check), got {self.policy_timeout_s}")
 
 
 @dataclass(frozen=True)

@@ -359,6 +359,10 @@ class ChunkExecutor:
         return ExecutorStatus(self.active, int(p.chunk.sequence), self._target_row, p.end_of_execute_s - t_s,
                               t_s - p.chunk.stamp_s, self._dropped_rows, self._clamp_cycles)
 
+    def time_left_s(self, t_s: float) -> float:
+        """Until the last executed row of the chunk in use (negative once past it; nan: none)."""
+        return math.nan if self.current is None else self.current.end_of_execute_s - t_s
+
     def chunk_age_s(self, t_s: float) -> float:
         """now - stamp of the newest valid chunk; -1 when none was accepted."""
         return -1.0 if self.current is None else t_s - self.current.chunk.stamp_s

@@ -4,8 +4,9 @@
 
 The loop runs on its own thread with absolute deadlines (control/loop.py), not on an rclpy timer; each cycle
 hands what is due (serve/schedule.py) to a publisher thread: leader, follower and hand joint states, the
-applied hand command, the ArbitrationState (transient local, on change and at 10 Hz). Action chunks and hand
-commands are handed to the core as they arrive; /tp/set_mode asks it for a mode. Every decision is in the
+applied hand command, the ArbitrationState (transient local, on change and at 10 Hz). Action chunks, the policy
+node's status (its liveness signal: POLICY holds when it stops) and hand commands are handed to the core as they
+arrive; /tp/set_mode asks it for a mode. Every decision is in the
 core (tp_wam_bridge.control) or in tp_wam_bridge.serve; this adapter converts and publishes.
 """
 
@@ -16,7 +17,7 @@ import time
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from tp_msgs.msg import ActionChunk, ArbitrationState, HandCommand
+from tp_msgs.msg import ActionChunk, ArbitrationState, HandCommand, PolicyStatus
 from tp_msgs.srv import SetMode
 
 from tp_wam_bridge.backends.base import BackendError
@@ -70,6 +71,7 @@ class BridgeNode(Node):
             "arbitration": self.create_publisher(ArbitrationState, spec.topics.arbitration, transient_local()),
         }
         self.create_subscription(ActionChunk, spec.topics.action_chunk, self._on_chunk, reliable(10))
+        self.create_subscription(PolicyStatus, spec.topics.policy_status, self._on_policy_status, reliable(10))
         self.create_subscription(HandCommand, spec.hand.command_topic, self._on_hand_command, reliable(10))
         self.create_service(SetMode, spec.topics.set_mode, self._on_set_mode)
         on_set_validator(self, lambda updates: apply_updates(self.params, updates, running=True), log)
@@ -180,6 +182,9 @@ class BridgeNode(Node):
             self.get_logger().warning(f"action chunk refused: {exc}", throttle_duration_sec=2.0)
             return
         self.core.on_chunk(chunk)  # the core checks, counts and logs rejections
+
+    def _on_policy_status(self, msg) -> None:
+        self.core.on_policy_status(self._now_s())  # arrival on this bridge's clock: the sender's may differ
 
     def _on_hand_command(self, msg) -> None:
         try:
