@@ -85,11 +85,14 @@ def test_topics_default_to_the_checkpoint_spec(sim_spec, sim_spec_dict):
         "topics.camera.front": "/cameras/front/image_raw",
         "topics.camera.wrist": "/cameras/wrist/image_raw",
         "topics.action_chunk": "/tp/action_chunk",
+        "topics.policy_status": "/tp/policy_status",
+        "topics.arbitration": "/tp/arbitration",
     }
     # a state-only spec (no cameras, no hand conditioning) subscribes to less
     sim_spec_dict["conditioning"] = {"low_dim": [], "cameras": []}
     small = topic_defaults(CellSpec.from_dict(sim_spec_dict))
-    assert set(small) == {"topics.follower", "topics.hand_command_applied", "topics.action_chunk"}
+    assert set(small) == {"topics.follower", "topics.hand_command_applied", "topics.action_chunk",
+                          "topics.policy_status", "topics.arbitration"}
     with pytest.raises(ConfigError, match="topics.follower: '' is not a topic name"):
         check_topics({"topics.follower": ""})
 

@@ -133,3 +133,37 @@ def test_replay_tool_with_a_checkpoint(bag, tiny_ckpt, tmp_path, capsys):
     assert "tracking error of simulated follower" in text and "policy action error over" in text
     report = json.loads(out.read_text())
     assert report["policy"]["chunks"] >= 4 and report["tracking"]["samples"] > 500
+
+
+def test_with_the_execute_schedule_a_chunk_comes_when_the_rows_run_out(bag, policy, sim_spec):
+    """The node's tick with its default schedule: a chunk, then none while its 8 executed rows last, the next at
+    the last tick before they could run out (time left below the measured delay + one tick)."""
+    from tp_policy_node.serve.replan import ReplanSchedule
+    from tp_policy_node.serve.ticker import NOT_DUE
+
+    inputs = PolicyInputs(Resampler(sim_spec))
+    schedule = ReplanSchedule("execute", 0.1)
+    ticker = PolicyTicker(policy, inputs, clock=lambda: clock["now"], schedule=schedule)
+    clock = {"now": T0}
+    published = []  # (tick time, chunk, the lead the schedule had before it)
+    for k in range(15):  # 1.5 s of 10 Hz ticks, fed as the streams arrive
+        clock["now"] = T0 + 1.002 + 0.1 * k
+        feed(bag, inputs, sim_spec, clock["now"])
+        lead = schedule.lead_s()
+        out = ticker.tick(TickSettings(nfe=2, sampler="ode", noise_scale=None))
+        if out.chunk is not None:
+            ticker.delivered(out.chunk, clock["now"])  # the node publishes at once, then its status
+            published.append((clock["now"], out.chunk, lead))
+        status = ticker.status(out, clock["now"])
+        assert status.tick == k + 1 and status.replan == "execute"
+        if out.chunk is not None:
+            assert status.published and status.last_sequence == out.chunk.sequence
+            assert status.time_left_s == pytest.approx(out.chunk.stamp_s + 0.8 - clock["now"])
+        else:
+            assert out.key == NOT_DUE and out.problem is None and not status.published
+            assert status.time_left_s >= schedule.lead_s() - 1e-9
+    assert 2 <= len(published) <= 3  # one per 5-7 ticks, not one per tick
+    for (_, prev, _), (t, nxt, lead) in zip(published, published[1:]):
+        left = prev.stamp_s + 0.8 - t  # the previous chunk's executed rows left when the next one came
+        assert lead - 0.1 - 1e-9 <= left < lead
+        assert nxt.sequence == prev.sequence + 1

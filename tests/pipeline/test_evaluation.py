@@ -84,6 +84,23 @@ def test_chunk_reaches_the_executor_only_after_its_inference_latency(policy, sim
     assert result.mode_changes[0].startswith(f"{probe.first_policy_s:.2f}s HOLD->POLICY")
 
 
+def test_the_default_schedule_is_the_receding_horizon_the_node_runs(policy, sim_spec):
+    """replan: execute (the default, the node's schedule, serve/replan.py): a chunk every K - 1 ticks, each adopted
+    before the 8 executed rows of the one in use ran out, so the bridge never holds after the first chunk (the
+    harness also tells the bridge at every tick that the policy is alive, as the node's status does)."""
+    cfg = EvalConfig(episodes=1, max_episode_s=3.0, latency="fixed", fixed_latency_s=0.05, transport_every=0,
+                     contact_sheet_episode=None)
+    assert cfg.replan == "execute" and cfg.backend == "auto"
+    result, probe = _run_with_probe(policy, sim_spec, cfg)
+    stamps = sorted(stamp for _, stamp, _ in probe.first_seen.values())
+    assert len(stamps) >= 3
+    np.testing.assert_allclose(np.diff(stamps), 0.7, atol=1e-6)  # K - 1 = 7 ticks apart
+    seen = sorted(probe.first_seen.values())
+    for (_, prev_stamp, _), (t_seen, _, _) in zip(seen, seen[1:]):
+        assert t_seen < prev_stamp + 0.8  # adopted before the previous chunk's 8th executed row
+    assert [m.split(":")[0].split(" ")[1] for m in result.mode_changes] == ["HOLD->POLICY"]
+
+
 def test_measured_latency_delays_by_the_measured_time(policy, sim_spec):
     cfg = EvalConfig(episodes=1, max_episode_s=1.5, latency="cpu", replan="tick", transport_every=0,
                      contact_sheet_episode=None)

@@ -7,17 +7,17 @@ Times are simulated seconds. `latency` decides when a chunk reaches the bridge: 
   `threads: 1`); on a machine shared with other jobs wall time also counts the waits for a core;
 - `fixed`: `fixed_latency_s` (deterministic runs, tests, latency studies).
 Both measurements are recorded per chunk whichever decides.
-`replan` decides when the policy runs:
-- `execute` (receding horizon, the lab's deployment: predict 16, execute 8): at the first policy tick where
-  waiting for the next tick would let the chunk in use run out of its K executed rows before the next chunk
-  can arrive, i.e. when the executor's time left is below the expected delay (an EMA of the measured
-  observation-to-delivery delays, the lab's trigger) plus one tick period; `replan_lead_s` replaces that
-  estimate by a fixed lead. K comes from the checkpoint unless `execute_steps` is set;
-- `tick`: at every policy tick, as the ROS policy node does (the newest chunk replaces the previous one).
+`replan` decides when the policy runs, with the policy node's own schedule (serve/replan.py):
+- `execute` (receding horizon, as the paper and the node deploy it: predict 16, execute 8): at the first policy
+  tick where waiting for the next tick would let the chunk in use run out of its K executed rows before the
+  next chunk can arrive, i.e. when the time left is below the expected delay (an EMA of the measured
+  observation-to-delivery delays) plus one tick period; `replan_lead_s` replaces that estimate by a fixed
+  lead. K comes from the checkpoint unless `execute_steps` is set;
+- `tick`: at every policy tick (the newest chunk replaces the previous one; the node's `-p replan:=tick`).
 In both, the policy is single-threaded like the node's tick: no new observation is taken while a chunk is
-still being computed. The bridge's stale-chunk timeout (0.5 s in the shipped config, meant for a node that
-publishes at 10 Hz) would put a receding-horizon policy into HOLD before its K rows are done, so `execute`
-raises it to `chunk_timeout_s` (default 1.5 s: a whole 16-row chunk); `tick` keeps the bridge's.
+still being computed. `chunk_timeout_s` replaces the bridge's stale-chunk bound (executor.chunk_timeout_s,
+1.5 s in the shipped config); None keeps the bridge's, so the evaluated bridge is the shipped one.
+`backend` defaults to the node's (`auto`: what `ros2 run tp_policy_node policy` runs).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from tp_policy_node.serve.params import DEPLOYED_BACKEND
 from tp_wam_bridge.config_io import ConfigError
 
 # Evaluation scene seeds start here by default: far above any demo seed the tools write (0, 1, ...), so a
@@ -42,13 +43,13 @@ class EvalConfig:
     execute_steps: int = 0  # K; 0 = the checkpoint's
     replan: Literal["execute", "tick"] = "execute"
     replan_lead_s: float | None = None  # fixed lead [s]; None: EMA of the delivery delay + one tick period
-    chunk_timeout_s: float | None = None  # bridge executor.chunk_timeout_s; None: 1.5 s (execute) / bridge's (tick)
+    chunk_timeout_s: float | None = None  # bridge executor.chunk_timeout_s; None: the bridge's
     latency: Literal["wall", "cpu", "fixed"] = "wall"
     fixed_latency_s: float = 0.05
     tick_offset_s: float = 0.002  # the policy ticks one control cycle after each grid tick: all streams are in
     max_episode_s: float = 30.0
     success_hold_s: float = 0.5  # an episode ends this long after the mug came to hang on the peg
-    backend: str = "auto"  # eager | onnx | int8 | auto: the fastest that passed the int8 gate (policy/policy.py)
+    backend: str = DEPLOYED_BACKEND  # eager | onnx | int8 | auto (the node's default: policy/policy.py)
     workers: int = 1  # episodes evaluated in parallel processes
     threads: int = 1  # torch threads per worker process
     transport_every: int = 1  # transport cost / straightness of every n-th chunk (0: never)
@@ -95,9 +96,7 @@ class EvalConfig:
             raise ConfigError("videos", f"episode indices {bad} outside 0..{self.episodes - 1}")
 
     def resolved_chunk_timeout_s(self, bridge_timeout_s: float) -> float:
-        if self.chunk_timeout_s is not None:
-            return self.chunk_timeout_s
-        return max(bridge_timeout_s, 1.5) if self.replan == "execute" else bridge_timeout_s
+        return self.chunk_timeout_s if self.chunk_timeout_s is not None else bridge_timeout_s
 
     def episode_seeds(self) -> list[int]:
         return [self.seed + i for i in range(self.episodes)]

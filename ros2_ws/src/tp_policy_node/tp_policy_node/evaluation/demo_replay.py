@@ -42,29 +42,75 @@ class ReplayError(ValueError):
 
 
 class DemoReplay:
-    """The demo's own future rows as each tick's chunk (the interface `run_episode` drives)."""
+    """The demo's own future rows as each tick's chunk (the interface `run_episode` and the policy node drive).
+
+    Demo step t is the observation at `anchor_s + t / rate`. In the lockstep evaluation the anchor is the demo's
+    first stamp (the simulated cell starts at the demo's own clock). Over ROS (the policy node's `replay_demo`)
+    the cell starts at another time and POLICY starts when somebody asks: with `anchor_s=None` the replay stays at
+    the demo's first rows (the arm at its start pose, as in the demo) until `begin()`, and the first observation
+    after it is demo step 1, as the first tick of a lockstep replay is.
+    """
 
     method = "demo_replay"
+    backend = "demo"
+    backend_reason = ""
 
-    def __init__(self, demo, layout: DataLayout):
+    def __init__(self, demo, layout: DataLayout, anchor_s: float | None | str = "demo", spec: CellSpec | None = None):
         self.layout = layout
+        self.spec = spec
         self.states = demo.state(layout.state_keys)
-        self.t0_s = float(demo.timestamps_s[0])
+        self.anchor_s = float(demo.timestamps_s[0]) if anchor_s == "demo" else anchor_s
+        self._begun = anchor_s is not None
         self.execute_steps = layout.windows.execute
         self.state_norm = None  # no integration trajectory: no transport metrics
 
     def reset(self) -> None:
         pass
 
+    def begin(self) -> None:
+        """POLICY was requested: the next observation is the demo's step 1 (only without an anchor yet)."""
+        self._begun = True
+
+    def step_of(self, stamp_s: float) -> int:
+        if self.anchor_s is None:
+            if not self._begun:
+                return 0
+            self.anchor_s = stamp_s - self.layout.period_s
+        return int(round((stamp_s - self.anchor_s) * self.layout.rate_hz))
+
     def act(self, obs, **_):
-        t = int(round((obs.stamp_s - self.t0_s) * self.layout.rate_hz))
-        rows = target_indices(t, len(self.states), self.layout.windows)
-        return SimpleNamespace(positions=self.states[rows], trajectory=None)
+        t0 = time.perf_counter()
+        rows = target_indices(self.step_of(obs.stamp_s), len(self.states), self.layout.windows)
+        return SimpleNamespace(positions=self.states[rows], trajectory=None, latency_s=time.perf_counter() - t0,
+                               encode_s=0.0, nfe=0)
 
     def to_chunk(self, obs, out, sequence: int) -> ChunkData:
         w = self.layout.windows
         return ChunkData(obs.stamp_s, tuple(self.layout.state_names), out.positions, self.layout.period_s,
                          w.overlap, w.execute, sequence, 0.0)
+
+
+def load_demo_replay(source: str) -> tuple[DemoReplay, int]:
+    """`DATASET.hdf5:DEMO` -> (a DemoReplay anchored at POLICY's start, the demo's scene seed), for the policy node.
+    Raises ReplayError naming what is wrong (no such file or demo, a piece of a bag, no seed record)."""
+    path, _, name = source.rpartition(":")
+    if not path or not name:
+        raise ReplayError(f"{source!r} is not DATASET.hdf5:DEMO")
+    if not Path(path).is_file():
+        raise ReplayError(f"{path}: no such dataset file")
+    with DatasetFile(path) as ds:
+        if ds.spec is None:
+            raise ReplayError(f"{path}: a Robomimic file has no cell spec and no scene seeds to replay on")
+        if name not in ds.demo_names:
+            raise ReplayError(f"{path} has no demo {name!r} (it has {', '.join(ds.demo_names[:5])}, ...)")
+        ok, skipped = replayable_demos(ds)
+        seeds = dict(ok)
+        if name not in seeds:
+            why = next((s for s in skipped if s.startswith(f"{name}:")), name)
+            raise ReplayError(f"{path}: {name} cannot be replayed: {why}")
+        layout = DataLayout.from_spec(ds.spec)
+        demo = ds.load_demo(name, keys=layout.state_keys)
+        return DemoReplay(demo, layout, anchor_s=None, spec=ds.spec), seeds[name]
 
 
 def replayable_demos(ds: DatasetFile) -> tuple[list[tuple[str, int]], list[str]]:

@@ -3,10 +3,8 @@
 The bridge starts with POLICY requested, so it holds the arm until the first valid chunk arrives and then
 executes chunks (ruckig streaming, clamps, receding horizon) exactly as on the cell; nobody touches the leader,
 which follows the follower. An episode ends at the first of:
-- `success_hold_s` after the task's success test came true (and it still holds): success (hang: the mug hangs
-  on the peg; lift: it has been held up for the task's hold time; place: it stands on the coaster, the hand
-  open and clear);
-- the mug fell off the table (nothing can recover it);
+- what the task judge says (tp_wam_bridge.sim.task_judge, the same judge the ROS sim_cell publishes):
+  `success_hold_s` after the task's success test came true (and it still holds), or the mug fell off the table;
 - a simulation fault (reported with its reason);
 - an exception in the bridge or the policy (a bug: the episode counts as failed, `error` holds the traceback,
   and the summary counts it, so one bad episode neither hides nor aborts the others);
@@ -37,10 +35,10 @@ from tp_wam_bridge.sim.arm import SimFault
 from tp_wam_bridge.sim.cell import SimCell
 from tp_wam_bridge.sim.config import SimCellConfig
 from tp_wam_bridge.sim.lockstep import LockstepRunner, RunnerConfig, RunObserver
+from tp_wam_bridge.sim.task_judge import TaskJudge
 
 log = logging.getLogger("tp_policy_node.evaluation")
 
-SUCCESS_REASONS = {"hang": "mug hangs on the peg", "lift": "mug held up", "place": "mug placed on the coaster"}
 
 
 @dataclass
@@ -124,7 +122,8 @@ def run_episode(
     first_tick = np.ceil(t0 * rate - 1e-9) / rate + config.tick_offset_s
     runner.add_periodic(1.0 / rate, harness.tick, first_s=first_tick)
 
-    end_reason, hung_since, error = f"time limit ({config.max_episode_s:.1f} s)", None, None
+    end_reason, error = f"time limit ({config.max_episode_s:.1f} s)", None
+    judge = TaskJudge(cell, config.success_hold_s, seed)
     try:
         while cell.t_s - t0 < config.max_episode_s - 1e-9:
             try:
@@ -137,16 +136,9 @@ def run_episode(
                 error = traceback.format_exc()
                 log.error("episode %d (seed %d) stopped by an error at t=%.3f s: %s", index, seed, cell.t_s, exc)
                 break
-            if cell.scene.success_now():
-                hung_since = cell.t_s if hung_since is None else hung_since
-                if cell.t_s - hung_since >= config.success_hold_s - 1e-9:
-                    end_reason = SUCCESS_REASONS[cell.task]
-                    break
-            else:
-                hung_since = None
-                if cell.scene.mug_state == "off_table":
-                    end_reason = "mug fell off the table"
-                    break
+            if judge.update() is not None:
+                end_reason = judge.end_reason
+                break
     except BaseException:
         if recorder is not None:
             recorder.abort()

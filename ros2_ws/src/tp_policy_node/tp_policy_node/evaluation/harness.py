@@ -9,16 +9,18 @@ on first use), which is invisible to the policy:
 the image is the one the camera would have sent, passed through the spec's transport (a JPEG round trip for
 `compressed` cameras) and resized by the resampler's own resize.
 
-The tick is the node's `PolicyTicker`, clocked by simulated time. Its chunk reaches the bridge core
-(`on_chunk`) only after the inference latency has passed in simulated time: the wall time the tick took
-(`latency: wall`), its CPU time (`cpu`) or a fixed value; the chunk's `inference_latency_s` is that whole
-delay from the observation stamp. While a chunk is in flight no new tick starts (the node's tick is single-threaded).
+The tick is the node's `PolicyTicker` with the node's replanning schedule (serve/replan.py: receding horizon by
+default, fed the bridge's arbitration state before each tick as the node's subscription feeds it), clocked by
+simulated time. Its chunk reaches the bridge core (`on_chunk`) only after the inference latency has passed in
+simulated time: the wall time the tick took (`latency: wall`), its CPU time (`cpu`) or a fixed value; the
+chunk's `inference_latency_s` is that whole delay from the observation stamp. While a chunk is in flight no new
+tick starts (the node's tick is single-threaded). Every tick that runs reaches the bridge as the node's status
+(`on_policy_status`, its liveness signal), at the tick or, for a tick with a chunk, with the chunk.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -29,7 +31,8 @@ from tp_policy_node.data.resampler import Resampler
 from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.metrics.transport import joint_transport_cost, pose_transport_cost
 from tp_policy_node.serve.inputs import PolicyInputs
-from tp_policy_node.serve.ticker import PolicyTicker, TickSettings
+from tp_policy_node.serve.replan import ReplanSchedule
+from tp_policy_node.serve.ticker import NOT_DUE, PolicyTicker, TickSettings
 from tp_wam_bridge.cell_io import CellState, HandState
 from tp_wam_bridge.msgs import convert as cv
 from tp_wam_bridge.sim.lockstep import LockstepRunner, RunObserver
@@ -64,37 +67,6 @@ class HarnessLog:
     frames_offered: int = 0
 
 
-class _Scheduler:
-    """Decides at which ticks the policy runs (config.replan) and whether it is still busy."""
-
-    EMA_WEIGHT = 0.3  # of the newest delay in the expected-delay estimate
-
-    def __init__(self, config: EvalConfig, bridge, period_s: float):
-        self.config = config
-        self.bridge = bridge
-        self.period_s = period_s
-        self.busy_until_s = -math.inf
-        self.expected_delay_s: float | None = None
-
-    def delivered(self, delay_s: float) -> None:
-        """A chunk's observation-to-delivery delay (updates the EMA the lab's trigger uses)."""
-        e = self.expected_delay_s
-        self.expected_delay_s = delay_s if e is None else (1 - self.EMA_WEIGHT) * e + self.EMA_WEIGHT * delay_s
-
-    def lead_s(self) -> float:
-        if self.config.replan_lead_s is not None:
-            return self.config.replan_lead_s
-        return (self.expected_delay_s or 0.0) + self.period_s
-
-    def due(self, t_s: float) -> bool:
-        if t_s < self.busy_until_s - 1e-9:
-            return False
-        if self.config.replan == "tick":
-            return True
-        left = self.bridge.status().executor.time_left_s
-        return not math.isfinite(left) or left < self.lead_s() - 1e-9
-
-
 class PolicyHarness(RunObserver):
     """Feeds the policy node's inputs from a lockstep run and delivers its chunks to the bridge after the latency.
 
@@ -116,8 +88,8 @@ class PolicyHarness(RunObserver):
         self.inputs = PolicyInputs(self.resampler)
         self._now_s = 0.0
         self._adapter = _ActAdapter(policy)
-        self.ticker = PolicyTicker(self._adapter, self.inputs, clock=lambda: self._now_s)
-        self.scheduler = _Scheduler(config, bridge, 1.0 / spec.policy_rate_hz)
+        self.schedule = ReplanSchedule(config.replan, 1.0 / spec.policy_rate_hz, config.replan_lead_s)
+        self.ticker = PolicyTicker(self._adapter, self.inputs, clock=lambda: self._now_s, schedule=self.schedule)
         k = config.execute_steps or policy.execute_steps
         self.settings = TickSettings(nfe=config.nfe, sampler=config.sampler, noise_scale=config.noise_scale,
                                      execute_steps=k, max_input_delay_s=0.3)
@@ -199,8 +171,10 @@ class PolicyHarness(RunObserver):
     def tick(self, runner: LockstepRunner, t_s: float) -> None:
         """A policy tick (called by the runner at the policy rate, just after each grid tick)."""
         self._now_s = t_s
-        if not self.scheduler.due(t_s):
-            return
+        if t_s < self.schedule.busy_until_s - 1e-9:
+            return  # the node's tick is still computing the last chunk: no tick, no status
+        arb = self.bridge.arbitration_state()
+        self.schedule.on_arbitration(arb.mode, arb.requested_mode, arb.rejected_chunks)
         seq = self.ticker.sequence
         generator = torch.Generator().manual_seed(self.episode_seed * 100_003 + seq)
         want_traj = self.config.transport_every > 0 and seq % self.config.transport_every == 0
@@ -213,6 +187,9 @@ class PolicyHarness(RunObserver):
         wall = time.perf_counter() - wall0 - (self._render_s - render0)
         cpu = time.thread_time() - cpu0 - (self._render_cpu_s - render_cpu0)
         if outcome.chunk is None:
+            self.bridge.on_policy_status(t_s)
+            if outcome.key == NOT_DUE:
+                return
             if outcome.problem:
                 key = outcome.key or "problem"
                 self.log.problems[key] = self.log.problems.get(key, 0) + 1
@@ -226,11 +203,11 @@ class PolicyHarness(RunObserver):
         if want_traj and out is not None and out.trajectory is not None:
             self._transport(record, out.trajectory)
         self.log.chunks.append(record)
-        self.scheduler.busy_until_s = deliver_s
-        self.scheduler.delivered(deliver_s - chunk.stamp_s)
+        self.ticker.delivered(chunk, deliver_s)
 
         def deliver(chunk=chunk, record=record):
             record.accepted = bool(self.bridge.on_chunk(chunk))
+            self.bridge.on_policy_status(deliver_s)
 
         runner.schedule(deliver_s, deliver)
 

@@ -205,9 +205,9 @@ class MainJobConfig:
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     demos: DemosConfig = field(default_factory=DemosConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
-    # backend eager: the cpu preset's FiLM-MLP takes ~10 ms per 10-NFE chunk eagerly (a tenth of the tick), so the
-    # evaluations skip the int8 export and its calibration (tools/export_policy.py measures it on its own).
-    eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0, backend="eager"))
+    # The evaluations run the backend the policy node runs by default (`auto`: int8 where it passes the accuracy
+    # gate, else onnx fp32), so the report measures what `ros2 run tp_policy_node policy` deploys.
+    eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0))
     runs: tuple[EvalRun, ...] = field(default_factory=_default_runs)
     # The one-step student of the job's Temporal Policy (None: none; the runs with `student: true` need it).
     student: StudentConfig | None = field(default_factory=StudentConfig)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from tp_policy_node.evaluation.machine import machine_info
 from tp_policy_node.pipeline.config import METHOD_LABELS, SERIES_LABELS, STUDENT_SERIES
+from tp_policy_node.serve.params import DEPLOYED_BACKEND
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError, atomic_write_text, to_dict
 from tp_wam_bridge.sim.scene import PHASES
@@ -327,11 +328,14 @@ def write_report(job, command: str | None = None) -> Path:
     add(f"- **Closed-loop evaluation** (tools/evaluate.py): policy core + bridge core (POLICY, chunk executor) + "
         f"simulated cell in lockstep; held-out scene seeds from {e.seed} (demo seeds "
         f"{demos.get('first_seed', cfg.demos.seed)}..; overlap refused, {seeds.get('demo_seeds_known', '?')} demo "
-        f"seeds traced); replan `{e.replan}` (K from the checkpoint), latency `{e.latency}` "
+        f"seeds traced); replan `{e.replan}` (the policy node's schedule, serve/replan.py; K from the checkpoint), "
+        f"backend `{e.backend}` ({'the node default' if e.backend == DEPLOYED_BACKEND else 'not the node default'}"
+        f"), latency `{e.latency}` "
         f"(chunks reach the bridge after the measured {'CPU' if e.latency == 'cpu' else e.latency} time of "
         f"their tick), episodes end {e.success_hold_s} s after the task's success test holds or at "
         f"{e.max_episode_s} s; bridge "
-        f"stale-chunk timeout {e.resolved_chunk_timeout_s(0.5)} s; chunk executor kp "
+        f"stale-chunk timeout {e.resolved_chunk_timeout_s(cfg.executor.chunk_timeout_s)} s, HOLD "
+        f"{cfg.executor.used_up_grace_s} s after the executed rows run out without a successor; chunk executor kp "
         f"{'/'.join(f'{k:g}' for k in cfg.executor.kp)}, torque clamp "
         f"{'/'.join(f'{k:g}' for k in cfg.executor.torque_cap_nm)} N m, {_tracking_law(cfg.executor)} "
         f"(`bridge_config.yaml`).")

@@ -6,9 +6,11 @@ skew). The chunk is stamped with that observation time; its latency is measured 
 time to the moment the chunk is handed to the publisher (what tp_msgs/ActionChunk defines), so the
 executor can skip the steps that are already in the past.
 
-No chunk comes out when an input is missing, stale (the newest complete tick lags the clock by more than
-`max_input_delay_s`: some stream stopped), malformed, or when no new tick completed since the last chunk;
-the outcome names the input so the node can warn about exactly that.
+No chunk comes out when the replanning schedule (serve/replan.py) says none is due, when an input is missing,
+stale (the newest complete tick lags the clock by more than `max_input_delay_s`: some stream stopped),
+malformed, or when no new tick completed since the last chunk; the outcome names the input so the node can
+warn about exactly that. Every tick, with or without a chunk, yields a `PolicyStatusData` (`status`): the
+node publishes it as its liveness signal, the harness hands it to the bridge core the same way.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ import numpy as np
 from tp_policy_node.data.observation import Observation
 from tp_policy_node.data.resampler import NotReady
 from tp_policy_node.serve.inputs import PolicyInputs
+from tp_policy_node.serve.replan import ReplanSchedule
 from tp_wam_bridge.cell_spec import CellSpec
-from tp_wam_bridge.msgs.convert import ChunkData, MessageError
+from tp_wam_bridge.msgs.convert import ChunkData, MessageError, PolicyStatusData
 
 
 def warmup_observation(spec: CellSpec, stamp_s: float = 0.0) -> Observation:
@@ -77,16 +80,38 @@ class TickOutcome:
     nfe: int = 0  # integration steps the policy ran
 
 
-class PolicyTicker:
-    """Builds observations from live inputs and runs the policy on them (thread-safe with the inputs' lock)."""
+NOT_DUE = "not due"  # TickOutcome.key of a tick at which the schedule starts no inference
 
-    def __init__(self, policy: ChunkPolicy, inputs: PolicyInputs, clock: Callable[[], float] = time.time):
+
+class PolicyTicker:
+    """Builds observations from live inputs and runs the policy on them when the schedule says so (thread-safe
+    with the inputs' lock). Without a schedule every tick with a new observation runs the policy."""
+
+    def __init__(self, policy: ChunkPolicy, inputs: PolicyInputs, clock: Callable[[], float] = time.time,
+                 schedule: ReplanSchedule | None = None):
         self.policy = policy
         self.inputs = inputs
         self.clock = clock
+        self.schedule = schedule
         self.sequence = 0
+        self.ticks = 0
         self.last_observation_s: float | None = None
         self.skipped_no_new = 0
+
+    def delivered(self, chunk: ChunkData, delivered_s: float) -> None:
+        """The chunk of the last tick reaches the bridge at `delivered_s` (published, or after the latency)."""
+        if self.schedule is not None:
+            self.schedule.delivered(chunk, delivered_s)
+
+    def status(self, outcome: TickOutcome, now_s: float) -> PolicyStatusData:
+        """What the node publishes after a tick (tp_msgs/PolicyStatus)."""
+        if self.schedule is not None:
+            st = self.schedule.state(now_s)
+            replan, left, lead, delay, last = st.mode, st.time_left_s, st.lead_s, st.expected_delay_s, st.last_sequence
+        else:
+            replan, left, lead, delay, last = "tick", float("nan"), 0.0, float("nan"), self.sequence - 1
+        return PolicyStatusData(now_s, self.ticks, outcome.chunk is not None, last, replan, left, lead, delay,
+                                outcome.problem or "")
 
     def _stale_input(self, now_s: float) -> tuple[str, str, float]:
         newest = self.inputs.resampler.newest_stamps()
@@ -96,6 +121,9 @@ class PolicyTicker:
     def tick(self, settings: TickSettings) -> TickOutcome:
         resampler = self.inputs.resampler
         now = self.clock()
+        self.ticks += 1
+        if self.schedule is not None and not self.schedule.due(now):
+            return TickOutcome(None, None, key=NOT_DUE)
         with self.inputs.lock:
             ready = resampler.ready_time_s()
             if ready is None:
