@@ -6,8 +6,9 @@
 
 It serves the simulated arms over the bridge's datagram protocol on 127.0.0.1 (the bridge's `backend:=sim`),
 publishes the two cameras (sensor-data QoS), the simulator's true scene state when the spec has a `scene`
-stream (/sim/scene_state, sensor_msgs/JointState: the privileged observation of cell_sim_privileged) and,
-with clock:=sim, /clock. With leader:=recorded the leader
+stream (/sim/scene_state, sensor_msgs/JointState: the privileged observation of cell_sim_privileged), the task's
+verdict by the scene's own test (/sim/task_status, tp_msgs/TaskStatus: phase, success, why it ended; 10 Hz and
+on change) and, with clock:=sim, /clock. With leader:=recorded the leader
 follows recorded joint states (replay.launch.py). The runtime is tp_wam_bridge.serve.sim_cell (no ROS).
 """
 
@@ -20,7 +21,7 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CompressedImage, Image, JointState
-from tp_msgs.msg import HandCommand
+from tp_msgs.msg import HandCommand, TaskStatus
 
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.msgs.convert import (
@@ -31,6 +32,7 @@ from tp_wam_bridge.msgs.convert import (
     make_time,
     rgb_to_compressed,
     rgb_to_image,
+    task_status_to_msg,
 )
 from tp_wam_bridge.nodes.ros_factory import RclpyFactory
 from tp_wam_bridge.nodes.ros_main import exit_with, publish_while_up, run_node
@@ -53,6 +55,7 @@ class SimCellNode(Node):
         self.hand_pub = self.create_publisher(HandCommand, spec.hand.command_topic, reliable(10))
         self.scene_pub = (self.create_publisher(JointState, spec.scene.topic, reliable(10))
                           if spec.scene is not None else None)
+        self.task_pub = self.create_publisher(TaskStatus, spec.topics.task_status, reliable(10))
         self.image_pubs = {}
         if p.cameras:
             for cam in spec.cameras:
@@ -62,6 +65,7 @@ class SimCellNode(Node):
             p, spec, ros_now=self._now_s,
             on_clock=self._publish_clock, on_hand_command=self._publish_hand_command, on_image=self._publish_image,
             on_scene_state=self._publish_scene_state if self.scene_pub is not None else None,
+            on_task_status=self._publish_task_status,
         )
         if p.leader == "recorded":
             leader_topic = p.recorded_leader_topic or recorded(spec.leader.topic)
@@ -89,6 +93,9 @@ class SimCellNode(Node):
     def _publish_scene_state(self, stamp_s: float, scene) -> None:
         msg = arrays_to_joint_state(self.factory, stamp_s, scene.names, scene.values)
         publish_while_up(self, self.scene_pub, msg)
+
+    def _publish_task_status(self, status) -> None:
+        publish_while_up(self, self.task_pub, task_status_to_msg(self.factory, status))
 
     def _publish_image(self, camera: str, stamp_s: float, rgb) -> None:
         cam, pub = self.image_pubs[camera]

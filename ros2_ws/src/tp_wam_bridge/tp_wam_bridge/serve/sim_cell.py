@@ -9,6 +9,8 @@ as the libbarrett-side server on the real WAM PC), so the real bridge node conne
 - a human at the leader (optional): the scripted teleoperator pushes on the leader and presses the hand
   buttons, which go out as the teleop device's /bhand/command;
 - or a recorded leader (replay): the leader follows recorded joint states kinematically;
+- the task's verdict: the scene judged after every cycle by the evaluation's own judge (sim/task_judge.py),
+  handed out at 10 Hz of simulated time and at once on every change (phase, mug, success, end);
 - the clock: `wall` steps at real time (times a real-time factor) and stamps with the wall clock; `sim` does
   the same but is the ROS clock itself (/clock = simulated time, so a slow policy can run the cell slower than
   real time); `follow` steps whenever the ROS clock (e.g. `ros2 bag play --clock`) passes the next cycle.
@@ -56,6 +58,8 @@ class SimCellNodeParams:
     lockstep_timeout_s: float = param(0.1, "clock sim: before each step wait up to this long (wall) for the "
                                       "bridge's answer to the last state (0 = free-running)", min=0.0, max=5.0)
     cameras: bool = param(True, "render and publish the cameras")
+    success_hold_s: float = param(0.5, "the task's success must hold this long to end the episode [s]",
+                                  min=0.0, max=60.0)
     operator: Literal["none", "ph", "mh"] = param("none", "scripted teleoperator on the leader")
     leader: Literal["sim", "recorded"] = param("sim", "sim: the simulated leader arm; recorded: follow a topic")
     recorded_leader_topic: str = param("", "recorded leader joint states ('' = /recorded<leader topic>)")
@@ -187,8 +191,11 @@ class SimCellRuntime:
     Callbacks (all optional, called from the simulation thread except on_image): `on_clock(t_s)` at
     `clock_rate_hz` of simulated time (clock 'sim'), `on_hand_command(cmd)` for the scripted operator's
     buttons, `on_image(camera, stamp_s, rgb)` from the camera thread, `on_scene_state(stamp_s, scene)` at the
-    spec's scene rate when the spec has a `scene` stream (the simulator's privileged true scene state).
+    spec's scene rate when the spec has a `scene` stream (the simulator's privileged true scene state),
+    `on_task_status(TaskStatusData)` at TASK_RATE_HZ and on every change of the verdict.
     """
+
+    TASK_RATE_HZ = 10.0
 
     def __init__(
         self,
@@ -199,10 +206,12 @@ class SimCellRuntime:
         on_hand_command: Callable[[HandCommandData], None] | None = None,
         on_image: Callable[[str, float, np.ndarray], None] | None = None,
         on_scene_state: Callable[[float, object], None] | None = None,
+        on_task_status: Callable[[object], None] | None = None,
     ):
         from tp_wam_bridge.backends.udp_server import UdpReferenceServer
         from tp_wam_bridge.sim.cell import SimCell
         from tp_wam_bridge.sim.config import SimCellConfig, load_sim_config, with_task
+        from tp_wam_bridge.sim.task_judge import TaskJudge
 
         self.params, self.spec = params, spec
         self.ros_now = ros_now
@@ -213,6 +222,10 @@ class SimCellRuntime:
         start = 0.0 if params.clock == "follow" else time.time()
         self.config = replace(config, start_time_s=start)
         self.cell = SimCell(self.config, spec, seed=params.seed)
+        self.judge = TaskJudge(self.cell, params.success_hold_s, params.seed)
+        self.on_task_status = on_task_status
+        self._task_rate = RateSchedule(self.TASK_RATE_HZ)
+        self._task_key: tuple | None = None
         self.time_offset_s = 0.0
         self.leader_track: LeaderTrack | None = None
         self.follower_start: np.ndarray | None = None
@@ -285,6 +298,13 @@ class SimCellRuntime:
                 self.cameras.post(self._stamp(), due, self.cell.snapshot())
         if self._scene_rate is not None and self.on_scene_state is not None and self._scene_rate.due(t):
             self.on_scene_state(self._stamp(), self.cell.scene_state())
+        self.judge.update()
+        if self.on_task_status is not None:
+            status = self.judge.status(self._stamp())
+            key = (status.phase, status.mug_state, status.success_now, status.done)
+            if self._task_rate.due(t) or key != self._task_key:
+                self._task_key = key
+                self.on_task_status(status)
         if self.params.clock == "sim" and self.on_clock is not None and self._clock_rate.due(t):
             self.on_clock(t)
 
