@@ -61,11 +61,11 @@ def make_bridge(ctx, **params):
     return BridgeNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
 
 
-def test_bridge_switches_modes_and_holds_on_a_stale_chunk(ros_context, spinner, waiter):
-    from tp_msgs.msg import ActionChunk
+def test_bridge_switches_modes_and_holds_on_a_used_up_chunk(ros_context, spinner, waiter):
+    from tp_msgs.msg import ActionChunk, PolicyStatus
 
     from tp_wam_bridge.control.loop import real_time_report
-    from tp_wam_bridge.msgs.convert import ChunkData, chunk_to_msg, stamp_to_s
+    from tp_wam_bridge.msgs.convert import ChunkData, PolicyStatusData, chunk_to_msg, policy_status_to_msg, stamp_to_s
     from tp_wam_bridge.nodes.ros_factory import RclpyFactory
     from tp_wam_bridge.nodes.ros_qos import reliable
 
@@ -94,7 +94,7 @@ def test_bridge_switches_modes_and_holds_on_a_stale_chunk(ros_context, spinner, 
     assert (report is None) == (cycles / (t1 - t0) >= 0.9 * rate_hz) and (report is None or "not held" in report)
 
     resp = probe.request(1, "test: policy")
-    assert resp.accepted and "chunk" in resp.message  # holds until a fresh chunk arrives
+    assert resp.accepted and "waiting for a first valid chunk" in resp.message  # holds until a chunk arrives
     assert waiter(lambda: probe.mode().mode == 2, 3.0)  # HOLD
 
     chunk_pub = probe.node.create_publisher(ActionChunk, "/tp/action_chunk", reliable(10))
@@ -104,10 +104,16 @@ def test_bridge_switches_modes_and_holds_on_a_stale_chunk(ros_context, spinner, 
     names = tuple(last.name) + ("bhand_spread_vel", "bhand_grasp_vel")
     chunk = ChunkData(stamp_to_s(last.header.stamp), names, np.tile(np.r_[q, 0.0, 0.0], (16, 1)), 0.1, 2, 8)
     chunk_pub.publish(chunk_to_msg(RclpyFactory(), chunk))
+    # a chunk alone is not enough: the bridge runs chunks of a policy node that is alive (its status at 10 Hz)
+    time.sleep(0.3)
+    assert probe.mode().mode == 2
+    status_pub = probe.node.create_publisher(PolicyStatus, "/tp/policy_status", reliable(10))
+    status = PolicyStatusData(0.0, 0, False, 0, "execute", 0.5, 0.15, 0.05)
+    probe.node.create_timer(0.1, lambda: status_pub.publish(policy_status_to_msg(RclpyFactory(), status)))
     assert waiter(lambda: probe.mode().mode == 1, 3.0), probe.mode().reason  # POLICY
-    # no more chunks: the newest one goes stale and the bridge holds, saying why
+    # the policy lives on but sends no more chunks: once its 8 executed rows are used up the bridge holds, saying why
     assert waiter(lambda: probe.mode().mode == 2, 3.0)
-    assert "stale" in probe.mode().reason
+    assert probe.mode().reason.startswith("chunk used up"), probe.mode().reason
     # a late joiner gets the current state at once (transient local)
     from tp_msgs.msg import ArbitrationState
 
@@ -197,12 +203,13 @@ def test_sim_time_graph_policy_mode_and_a_killed_policy_holds(tmp_path, ros_cont
         moved = max(float(np.max(np.abs(np.asarray(m.position) - q0))) for _, m in probe.follower[-500:])
     assert moved > 1e-3, f"the follower moved {moved:.2e} rad in POLICY"
 
-    # the policy dies: the newest chunk goes stale and the bridge holds within 0.5 s, with a reason
+    # the policy dies while its chunk has executed rows left (receding horizon: up to 0.8 s): its status stops
+    # and the bridge holds within 0.5 s, saying why
     policy.signal(signal.SIGKILL)
     t_kill = clock[0]
     assert waiter(lambda: probe.mode().mode == 2, 30.0)
     hold = probe.mode()
-    assert "stale" in hold.reason, hold.reason
+    assert hold.reason.startswith("policy node silent"), hold.reason
     held_after_s = stamp_to_s(hold.last_change) - t_kill
     print(f"sim-time graph: follower moved {moved:.3f} rad in POLICY; HOLD {held_after_s:.3f} s after the kill")
     assert 0.0 <= held_after_s <= 0.5, f"HOLD {held_after_s:.3f} s after the kill ({hold.reason})"

@@ -61,8 +61,9 @@ def _chunk_probe(name, bag, ros_context, spinner, bag_player):
 
 
 def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_context, spinner, waiter, bag_player):
-    """On sim time, fed the recorded messages without loss: a chunk per 0.1 s tick, each equal to the policy run
-    offline on the same bag at the same tick (exactly: same messages, same observation, same network)."""
+    """On sim time, fed the recorded messages without loss, with `replan:=tick`: a chunk per 0.1 s tick, each equal
+    to the policy run offline on the same bag at the same tick (exactly: same messages, same observation, same
+    network). (The default schedule, a chunk as the executed rows run out: the lifecycle test below.)"""
     from rclpy.lifecycle import TransitionCallbackReturn
 
     from tp_policy_node.data.bag_reader import BagSource
@@ -74,7 +75,7 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
 
     spec, bag, _ = recorded
     probe, chunks, lock, player = _chunk_probe("probe", bag, ros_context, spinner, bag_player)
-    node = spinner.add(make_policy_node(ros_context, ckpt))
+    node = spinner.add(make_policy_node(ros_context, ckpt, replan="tick"))
     ticks_run, expected, tick = [0], [0], node._tick
 
     seen = {}
@@ -249,13 +250,20 @@ def test_a_checkpoint_for_another_cell_is_refused(recorded, ckpt, ros_context, s
 def test_lifecycle_through_ros2_lifecycle_set(recorded, ckpt, ros_context, spinner, waiter, bag_player, ros_process,
                                               ros2_cli):
     """`ros2 run tp_policy_node policy` with autostart:=false, driven by `ros2 lifecycle set` like the README:
-    configure, activate (chunks of 16 rows at 10 Hz of the recorded clock), deactivate (none), cleanup,
-    shutdown; Ctrl-C ends it cleanly."""
+    configure, activate (a PolicyStatus at each 10 Hz tick of the recorded clock, and a chunk of 16 rows when
+    the 8 executed rows of the newest are about to run out: the default receding horizon), deactivate (none),
+    cleanup, shutdown; Ctrl-C ends it cleanly."""
+    from tp_msgs.msg import PolicyStatus
 
+    from tp_wam_bridge.msgs.convert import msg_to_policy_status
+    from tp_wam_bridge.nodes.ros_qos import reliable
 
     ros2 = ros2_cli
     spec, bag, _ = recorded
     probe, chunks, lock, player = _chunk_probe("lifecycle_probe", bag, ros_context, spinner, bag_player)
+    statuses = []
+    probe.create_subscription(PolicyStatus, "/tp/policy_status",
+                              lambda m: statuses.append(msg_to_policy_status(m)), reliable(100))
     policy = ros_process(["ros2", "run", "tp_policy_node", "policy", "--ros-args", "-p", f"ckpt:={ckpt}",
                           "-p", "autostart:=false", "-p", "nfe:=2", "-p", "use_sim_time:=true"], "policy")
 
@@ -276,26 +284,36 @@ def test_lifecycle_through_ros2_lifecycle_set(recorded, ckpt, ros_context, spinn
     assert waiter(lambda: probe.count_subscribers("/cameras/front/image_raw") > 0
                   and probe.count_subscribers("/follower/joint_states") > 0, 10.0)
     transition("activate", "active")
-    assert waiter(lambda: probe.count_publishers("/tp/action_chunk") > 0, 10.0)
-    # On the recorded clock, 0.1 s (one tick) at a time; the clock moves on once the tick's chunk is in (or
+    assert waiter(lambda: probe.count_publishers("/tp/action_chunk") > 0
+                  and probe.count_publishers("/tp/policy_status") > 0, 10.0)
+    # On the recorded clock, 0.1 s (one tick) at a time; the clock moves on once the tick's status is in (or
     # after 10 s): the node's rate is counted in recorded time, however slow the machine is.
     def settle(prev_s, clock_s):
-        waiter(lambda: bool(chunks) and chunks[-1].stamp_s >= clock_s - 0.1 - 1e-6, 10.0 if chunks else 1.0)
+        waiter(lambda: bool(statuses) and statuses[-1].stamp_s >= clock_s - 1e-6, 10.0 if statuses else 1.0)
 
     player.play_lockstep(None, set(), stop_s=T0 + 2.5, step_s=0.1, settle=settle)
-    assert waiter(lambda: bool(chunks) and chunks[-1].stamp_s >= T0 + 2.0, 5.0), policy.output()[-2000:]
+    assert waiter(lambda: bool(statuses) and statuses[-1].stamp_s >= T0 + 2.4, 5.0), policy.output()[-2000:]
     with lock:
         live = list(chunks)
-    ticks = np.array([round((c.stamp_s - T0) * 10) for c in live])
-    assert all(c.positions.shape == (16, 9) for c in live)
-    assert np.all(np.diff(ticks) >= 1) and np.median(np.diff(ticks)) == 1, (ticks, policy.output()[-3000:])  # 10 Hz
-    assert len(live) >= 0.8 * (ticks[-1] - ticks[0] + 1) and len(live) >= 12, ticks  # a late tick may skip one
+    ticks = np.array([round((st.stamp_s - T0) * 10) for st in statuses])
+    assert np.all(np.diff(ticks) >= 1) and np.median(np.diff(ticks)) == 1, ticks  # a status every 10 Hz tick
+    assert len(live) >= 2 and all(c.positions.shape == (16, 9) for c in live), policy.output()[-3000:]
+    published = [st for st in statuses if st.published]
+    assert [st.last_sequence for st in published] == [c.sequence for c in live]
+    assert all(st.replan == "execute" for st in statuses)
+    for prev, nxt in zip(live, live[1:]):
+        # receding horizon: the next chunk came 5-7 ticks later, before the 8 executed rows were used up
+        assert 0.45 <= nxt.stamp_s - prev.stamp_s <= 0.75, [c.stamp_s - T0 for c in live]
+    waiting = [st for st in statuses if not st.published and st.last_sequence >= 0 and not st.problem]
+    assert waiting and all(0 < st.time_left_s <= 0.8 for st in waiting)
     transition("deactivate", "inactive")
     with lock:
         n = len(chunks)
+    n_status = len(statuses)
     player.play_lockstep(None, set(), start_s=T0 + 2.5, step_s=0.1)
     with lock:
         assert len(chunks) == n
+    assert len(statuses) == n_status  # inactive: no ticks, no liveness signal
     transition("cleanup", "unconfigured")
     transition("shutdown", "finalized")
     assert policy.alive()

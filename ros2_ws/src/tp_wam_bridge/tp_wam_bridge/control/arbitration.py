@@ -100,7 +100,8 @@ class Arbitrator:
         self._request_reason = ""
 
     # ------------------------------------------------------------------------------------------ requests
-    def request(self, req: SetModeRequest, leader_linked: bool, chunk_fresh: bool) -> SetModeResponse:
+    def request(self, req: SetModeRequest, leader_linked: bool, chunk_problem: str | None) -> SetModeResponse:
+        """chunk_problem: why the chunk in use could not drive the arm now (None: it could)."""
         who = f" ({req.reason})" if req.reason else ""
         if req.mode == Mode.ESTOP:
             self.latch_estop(f"e-stop requested{who}")
@@ -113,8 +114,8 @@ class Arbitrator:
         else:
             self._request_reason = f"{req.mode.name} requested{who}"
         self.requested = Mode(req.mode)
-        if req.mode == Mode.POLICY and not chunk_fresh:
-            note = "accepted: holding until a fresh valid chunk arrives"
+        if req.mode == Mode.POLICY and chunk_problem is not None:
+            note = f"accepted: holding until a fresh valid chunk from a live policy arrives ({chunk_problem})"
         elif req.mode == Mode.TELEOP and not leader_linked:
             note = "accepted: holding until the leader link is up"
         else:

@@ -189,8 +189,8 @@ class BridgeCore:
         with self._lock:
             arb = self._arbitration
             t = self._t if math.isfinite(self._t) else 0.0
-            fresh = chunk_problem(self._arbitration_inputs(t)) is None
-            response = self.arbitrator.request(request, arb.leader_linked, fresh)
+            problem = chunk_problem(self._arbitration_inputs(t))
+            response = self.arbitrator.request(request, arb.leader_linked, problem)
             self._urgent = True
         log.info("SetMode %s (reset_estop=%s, %r): %s", request.mode.name, request.reset_estop, request.reason,
                  response.message)
