@@ -101,9 +101,16 @@ def test_first_policy_setpoint_is_the_measured_state(make_core, sim_spec):
     assert core.mode == Mode.TELEOP
     state = cell.state()
     assert np.max(np.abs(state.follower.dq_rad_s)) > 0.05, "the arm should be moving"
+    # a chunk planned while the operator drove the arm is not run: POLICY waits (HOLD) for one planned after
     core.on_chunk(ramp_chunk(state.t_s, state.follower.q_rad + 0.03, velocity=np.zeros(7)))
     core.on_policy_status(state.t_s)
     core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+    cmd = core.control(state)
+    assert core.mode == Mode.HOLD and "planned after the request" in core.arbitration_state().reason
+    cell.step(cmd, push)
+    state = cell.state()
+    assert np.max(np.abs(state.follower.dq_rad_s)) > 0.05, "the arm should still be moving"
+    core.on_chunk(ramp_chunk(state.t_s, state.follower.q_rad + 0.03, velocity=np.zeros(7), sequence=1))
     cmd = core.control(state)
     assert core.mode == Mode.POLICY
     np.testing.assert_array_equal(cmd.follower.q_ref_rad, state.follower.q_rad)

@@ -94,7 +94,7 @@ def test_bridge_switches_modes_and_holds_on_a_used_up_chunk(ros_context, spinner
     assert (report is None) == (cycles / (t1 - t0) >= 0.9 * rate_hz) and (report is None or "not held" in report)
 
     resp = probe.request(1, "test: policy")
-    assert resp.accepted and "waiting for a first valid chunk" in resp.message  # holds until a chunk arrives
+    assert resp.accepted and "waiting for a chunk planned after this request" in resp.message  # holds until one
     assert waiter(lambda: probe.mode().mode == 2, 3.0)  # HOLD
 
     chunk_pub = probe.node.create_publisher(ActionChunk, "/tp/action_chunk", reliable(10))

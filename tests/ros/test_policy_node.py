@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numpy as np
@@ -76,7 +75,7 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
     spec, bag, _ = recorded
     probe, chunks, lock, player = _chunk_probe("probe", bag, ros_context, spinner, bag_player)
     node = spinner.add(make_policy_node(ros_context, ckpt, replan="tick"))
-    ticks_run, expected, tick = [0], [0], node._tick
+    ticks_run, tick = [0], node._tick
 
     seen = {}
 
@@ -88,7 +87,7 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
             with node.inputs.lock:
                 seen[t] = node.inputs.resampler.observation(t)
 
-    node._tick = counted_tick  # what on_activate's timer calls: lets the test wait for each tick, not guess
+    node._tick = counted_tick  # what the poll timer calls on a complete observation: the test waits for it
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
     assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
     routes = input_routes(topic_defaults(spec))
@@ -101,10 +100,12 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
     def delivered():
         return sum(node.inputs.received.values())
 
-    def settle(prev_s, clock_s):  # a 0.1 s timer boundary passed: wait for that tick (a late tick skips one)
-        crossed = math.floor((clock_s - T0) * 10 + 1e-6) - math.floor((prev_s - T0) * 10 + 1e-6)
-        expected[0] += crossed if expected[0] else 1  # the first /clock fires the timer once
-        assert waiter(lambda: ticks_run[0] >= expected[0], 10.0), (ticks_run, expected)
+    def settle(prev_s, clock_s):  # wait for the tick of the newest complete observation (the node's TickTrigger)
+        def ticked():
+            with node.inputs.lock:
+                ready = node.inputs.resampler.ready_time_s()
+            return ready is None or node._trigger.last_ready_s == ready
+        assert waiter(ticked, 10.0), (ticks_run, node._trigger.last_ready_s)
 
     sent = player.play_lockstep(delivered, set(routes), stop_s=T0 + 2.0, settle=settle)
     assert waiter(lambda: bool(chunks) and chunks[-1].stamp_s >= T0 + 1.8, 10.0)

@@ -9,7 +9,7 @@ bridge for POLICY mode (see docs/ros_bringup.md), and the operator takes over on
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, Shutdown
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction, Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node
@@ -17,6 +17,12 @@ from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
 # Only launch, launch_ros and the standard library here (see sim_cell.launch.py).
+
+
+def required(reason: str) -> OpaqueFunction:
+    """`on_exit` of a process the cell needs: end the launch, unless it is already ending (Ctrl-C). A second
+    Shutdown event would shut launch_ros's adapter down twice: "Cannot shutdown a ROS adapter that is not running"."""
+    return OpaqueFunction(function=lambda context: [] if context.is_shutdown else [Shutdown(reason=reason)])
 
 
 def generate_launch_description():
@@ -64,7 +70,7 @@ def generate_launch_description():
                 "udp.port": ParameterValue(arg("udp_port"), value_type=int),
                 "udp.local_host": string("udp_local_host"),
             }],
-            on_exit=Shutdown(reason="bridge exited"),
+            on_exit=required("bridge exited"),
         ),
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
@@ -76,7 +82,7 @@ def generate_launch_description():
             cmd=[ExecutableInPackage("bag_process", "tp_wam_bridge"), "record-demo", "--spec", arg("spec"),
                  "--out", arg("record")],
             condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
-            on_exit=Shutdown(reason="the recorder exited"),
+            on_exit=required("the recorder exited"),
             sigterm_timeout="30",  # the recorder flushes its cache on Ctrl-C: give it time on a busy machine
         ),
     ])

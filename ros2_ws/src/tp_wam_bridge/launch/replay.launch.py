@@ -11,7 +11,7 @@ moves). `tools/replay.py BAG` does the same in one process, in lockstep, without
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, Shutdown, TimerAction
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction, Shutdown, TimerAction
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node, SetParameter
@@ -20,6 +20,12 @@ from launch_ros.substitutions import ExecutableInPackage
 
 # Only launch, launch_ros and the standard library here (see sim_cell.launch.py): the bag processes and their
 # topic moves come from tp_wam_bridge's `bag_process` (tp_wam_bridge/serve/launch_plan.py).
+
+
+def required(reason: str) -> OpaqueFunction:
+    """`on_exit` of a process the cell needs: end the launch, unless it is already ending (Ctrl-C). A second
+    Shutdown event would shut launch_ros's adapter down twice: "Cannot shutdown a ROS adapter that is not running"."""
+    return OpaqueFunction(function=lambda context: [] if context.is_shutdown else [Shutdown(reason=reason)])
 
 
 def generate_launch_description():
@@ -40,14 +46,14 @@ def generate_launch_description():
         ExecuteProcess(
             cmd=[bag_process, "record-replay", "--spec", arg("spec"), "--out", arg("record")],
             condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
-            on_exit=Shutdown(reason="the recorder exited"),
+            on_exit=required("the recorder exited"),
             sigterm_timeout="30",  # the recorder flushes its cache on Ctrl-C: give it time on a busy machine
         ),
         # Give the simulator, the bridge and the recorder time to come up before the first message; the
         # launch ends when the bag has played.
         TimerAction(period=arg("start_delay"), actions=[ExecuteProcess(
             cmd=[bag_process, "play-replay", "--spec", arg("spec"), "--bag", arg("bag"), "--rate", arg("rate")],
-            output="screen", on_exit=Shutdown(reason="the replayed bag ended"),
+            output="screen", on_exit=required("the replayed bag ended"),
         )]),
         Node(
             package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
@@ -57,12 +63,12 @@ def generate_launch_description():
                 "cameras": False,  # the recorded cameras are replayed
                 "leader": "recorded",  # follows /recorded<leader topic>, where the bag's leader is replayed
             }],
-            on_exit=Shutdown(reason="sim_cell exited"),
+            on_exit=required("sim_cell exited"),
         ),
         Node(
             package="tp_wam_bridge", executable="bridge", name="bridge", output="screen",
             parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config")}],
-            on_exit=Shutdown(reason="bridge exited"),
+            on_exit=required("bridge exited"),
         ),
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",

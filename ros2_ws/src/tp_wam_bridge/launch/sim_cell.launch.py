@@ -5,13 +5,15 @@
     ros2 launch tp_wam_bridge sim_cell.launch.py use_sim_time:=true real_time_factor:=0.5
     ros2 launch tp_wam_bridge sim_cell.launch.py operator:=ph record:=demos/sim_000
     ros2 launch tp_wam_bridge sim_cell.launch.py task:=place operator:=mh seed:=3
+    ros2 launch tp_wam_bridge sim_cell.launch.py spec:=cell_sim_privileged task:=place seed:=4 \
+        replay_demo:=runs/demo/data/demos.hdf5:demo_4 use_sim_time:=true   # a demo through the policy node
 
 The bridge and the policy are the very nodes that run on the real cell; only the backend differs.
 With use_sim_time:=true the simulator is the clock (/clock) and may run slower than real time.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, Shutdown
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction, Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node, SetParameter
@@ -23,10 +25,16 @@ from launch_ros.substitutions import ExecutableInPackage
 # runs in tp_wam_bridge's `bag_process` executable. A process of the cell that dies ends the whole launch.
 
 
+def required(reason: str) -> OpaqueFunction:
+    """`on_exit` of a process the cell needs: end the launch, unless it is already ending (Ctrl-C). A second
+    Shutdown event would shut launch_ros's adapter down twice: "Cannot shutdown a ROS adapter that is not running"."""
+    return OpaqueFunction(function=lambda context: [] if context.is_shutdown else [Shutdown(reason=reason)])
+
+
 def generate_launch_description():
     arg = LaunchConfiguration
     string = lambda name: ParameterValue(arg(name), value_type=str)  # noqa: E731 - never YAML-parse paths
-    ckpt_given = IfCondition(PythonExpression(["'", arg("ckpt"), "' != ''"]))
+    ckpt_given = IfCondition(PythonExpression(["'", arg("ckpt"), "' != '' or '", arg("replay_demo"), "' != ''"]))
     sim_clock = PythonExpression(["'sim' if '", arg("use_sim_time"), "'.lower() == 'true' else 'wall'"])
     return LaunchDescription([
         DeclareLaunchArgument("spec", default_value="cell_sim", description="cell spec (built-in name or YAML)"),
@@ -34,8 +42,13 @@ def generate_launch_description():
         DeclareLaunchArgument("task", default_value="",
                               description="lift | place | hang ('' = the sim config's task, hang for the built-in)"),
         DeclareLaunchArgument("ckpt", default_value="", description="checkpoint to run; '' = no policy"),
+        DeclareLaunchArgument("replay_demo", default_value="",
+                              description="DATASET.hdf5:DEMO: the policy node plays that demo's rows as its chunks"),
         DeclareLaunchArgument("device", default_value="cpu", description="policy torch device"),
         DeclareLaunchArgument("nfe", default_value="10", description="policy integration steps"),
+        DeclareLaunchArgument("replan", default_value="execute",
+                              description="execute (receding horizon: predict 16, execute 8) | tick"),
+        DeclareLaunchArgument("backend", default_value="auto", description="policy backend: auto|eager|onnx|int8"),
         DeclareLaunchArgument("use_sim_time", default_value="false",
                               description="the simulator publishes /clock and every node follows it"),
         DeclareLaunchArgument("real_time_factor", default_value="1.0",
@@ -60,25 +73,26 @@ def generate_launch_description():
                 "port": ParameterValue(arg("port"), value_type=int),
                 "cameras": ParameterValue(arg("cameras"), value_type=bool),
             }],
-            on_exit=Shutdown(reason="sim_cell exited"),
+            on_exit=required("sim_cell exited"),
         ),
         Node(
             package="tp_wam_bridge", executable="bridge", name="bridge", output="screen",
             parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config"),
                          "sim.port": ParameterValue(arg("port"), value_type=int)}],
-            on_exit=Shutdown(reason="bridge exited"),
+            on_exit=required("bridge exited"),
         ),
         LifecycleNode(
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
             condition=ckpt_given,
-            parameters=[{"ckpt": string("ckpt"), "device": string("device"), "spec": string("spec"),
-                         "nfe": ParameterValue(arg("nfe"), value_type=int)}],
+            parameters=[{"ckpt": string("ckpt"), "replay_demo": string("replay_demo"), "device": string("device"),
+                         "spec": string("spec"), "nfe": ParameterValue(arg("nfe"), value_type=int),
+                         "replan": string("replan"), "backend": string("backend")}],
         ),
         ExecuteProcess(
             cmd=[ExecutableInPackage("bag_process", "tp_wam_bridge"), "record-demo", "--spec", arg("spec"),
                  "--out", arg("record"), "--use-sim-time", arg("use_sim_time")],
             condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
-            on_exit=Shutdown(reason="the recorder exited"),
+            on_exit=required("the recorder exited"),
             sigterm_timeout="30",  # the recorder flushes its cache on Ctrl-C: give it time on a busy machine
         ),
     ])

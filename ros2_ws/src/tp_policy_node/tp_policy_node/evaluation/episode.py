@@ -29,6 +29,7 @@ from tp_policy_node.evaluation.config import EvalConfig
 from tp_policy_node.evaluation.harness import PolicyHarness
 from tp_policy_node.evaluation.video import FrameRecorder
 from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.control.bridge_core import BridgeCore
 from tp_wam_bridge.control.config import BridgeConfig
 from tp_wam_bridge.sim.arm import SimFault
@@ -90,6 +91,16 @@ def policy_bridge_config(config: BridgeConfig, eval_config: EvalConfig) -> Bridg
     )
 
 
+def check_receding_horizon(config: BridgeConfig, execute_steps: int, period_s: float) -> None:
+    """A stale-chunk bound shorter than the K executed rows would hold every chunk before its rows run out (an
+    old bridge YAML with the per-tick 0.5 s): refused, naming both."""
+    rows_s = execute_steps * period_s
+    if config.executor.chunk_timeout_s <= rows_s:
+        raise ConfigError("executor.chunk_timeout_s", f"{config.executor.chunk_timeout_s} s does not outlast the "
+                          f"{execute_steps} executed rows of a chunk ({rows_s:.2f} s): the bridge would hold every "
+                          "chunk before its rows run out (1.5 s is the shipped bound)")
+
+
 def run_episode(
     policy,
     spec: CellSpec,
@@ -104,8 +115,10 @@ def run_episode(
 ) -> EpisodeResult:
     """One episode on scene `seed`; `extra_observers(cell, bridge)` adds lockstep observers (diagnostics, tests)."""
     wall0, cpu0 = time.perf_counter(), time.process_time()
+    bridge_config = policy_bridge_config(bridge_config, config)
+    check_receding_horizon(bridge_config, config.execute_steps or policy.execute_steps, 1.0 / spec.policy_rate_hz)
     cell = SimCell(sim_config, spec, seed=seed)
-    bridge = BridgeCore(policy_bridge_config(bridge_config, config), spec, cell.follower_model, cell.leader_model)
+    bridge = BridgeCore(bridge_config, spec, cell.follower_model, cell.leader_model)
     policy.reset()
     harness = PolicyHarness(policy, spec, bridge, cell.render, config, seed, fk=cell.follower_model.fk)
     observers = [harness, *(extra_observers(cell, bridge) if extra_observers else ())]

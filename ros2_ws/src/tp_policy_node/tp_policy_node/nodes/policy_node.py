@@ -4,8 +4,9 @@
 
 configure: load the checkpoint (or, with `replay_demo`, a recorded demo to play back as chunks), declare the
 `topics.*` parameters with the checkpoint's cell spec as defaults, build the resampler and subscribe (cameras
-with sensor-data QoS; the bridge's /tp/arbitration for the schedule). activate: a timer at `rate_hz` on its own
-callback group ticks; a tick runs the policy when the receding-horizon schedule says a chunk is due
+with sensor-data QoS; the bridge's /tp/arbitration for the schedule). activate: a timer on its own callback
+group ticks once per `rate_hz` period, as soon as that grid tick's observation is complete (TickTrigger); a tick
+runs the policy when the receding-horizon schedule says a chunk is due
 (serve/replan.py: `replan:=execute`, the default, when the K executed rows of the newest chunk are about to run
 out; `replan:=tick` at every tick) and publishes the ActionChunk, stamped with its observation time and its
 measured latency. Every tick publishes a tp_msgs/PolicyStatus (the bridge's liveness signal: POLICY holds when
@@ -39,7 +40,7 @@ from tp_policy_node.serve.params import (
 )
 from tp_policy_node.serve.replan import ReplanSchedule
 from tp_policy_node.serve.throttle import WarningThrottle
-from tp_policy_node.serve.ticker import PolicyTicker, TickSettings, default_sampler, warmup_observation
+from tp_policy_node.serve.ticker import PolicyTicker, TickSettings, TickTrigger, default_sampler, warmup_observation
 from tp_wam_bridge.cell_spec import load_cell_spec
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.modes import Mode
@@ -47,12 +48,15 @@ from tp_wam_bridge.msgs.convert import MessageError, chunk_to_msg, msg_to_arbitr
 from tp_wam_bridge.nodes.ros_factory import RclpyFactory
 from tp_wam_bridge.nodes.ros_main import exit_with, run_node
 from tp_wam_bridge.nodes.ros_params import current_values, declare_params, on_set_validator
-from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data, transient_local
+from tp_wam_bridge.nodes.ros_qos import reliable, sensor_data
 from tp_wam_bridge.serve.params import apply_updates, params_from_values
 
 # Joint states arrive at 500 Hz: a deep queue (2 s) rides out the moments the GIL is busy with inference. A
 # shallower one drops samples under load, and the interpolated history then differs from the converter's.
 JOINT_QOS_DEPTH = 1000
+# The tick timer polls this often per tick period for a complete new observation (200 Hz at 10 Hz: a tick starts
+# within 5 ms of its data; a poll costs microseconds).
+POLLS_PER_TICK = 20
 
 
 class PolicyNode(LifecycleNode):
@@ -72,6 +76,7 @@ class PolicyNode(LifecycleNode):
         self._status_pub = None
         self._arbitration_sub = None
         self._timer = None
+        self._trigger: TickTrigger | None = None
         self.policy = None
         self.spec = None
         self.inputs: PolicyInputs | None = None
@@ -162,8 +167,9 @@ class PolicyNode(LifecycleNode):
         self.ticker = PolicyTicker(self.policy, self.inputs, clock=self._now_s, schedule=schedule)
         for topic, (kind, name) in input_routes(topics).items():
             self._subscribe(topic, kind, name)
+        # Reliable and volatile: it matches the bridge's transient-local publisher and a bag player's volatile one.
         self._arbitration_sub = self.create_subscription(
-            ArbitrationState, topics["topics.arbitration"], self._on_arbitration, transient_local(),
+            ArbitrationState, topics["topics.arbitration"], self._on_arbitration, reliable(10),
             callback_group=self._input_group)
         self._chunk_pub = self.create_lifecycle_publisher(ActionChunk, topics["topics.action_chunk"], reliable(10))
         self._status_pub = self.create_lifecycle_publisher(PolicyStatus, topics["topics.policy_status"], reliable(10))
@@ -233,7 +239,11 @@ class PolicyNode(LifecycleNode):
                 self.get_logger().warning(problem + suffix)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._timer = self.create_timer(1.0 / self.params.rate_hz, self._tick, callback_group=self._tick_group)
+        # Polled, not a timer at the rate: a tick runs as soon as a new grid tick's observation is complete
+        # (serve/ticker.py TickTrigger), so its observation is as fresh as the evaluation's.
+        self._trigger = TickTrigger(1.0 / self.params.rate_hz)
+        self._timer = self.create_timer(1.0 / (self.params.rate_hz * POLLS_PER_TICK), self._poll,
+                                        callback_group=self._tick_group)
         self.get_logger().info(f"active: ticking at {self.params.rate_hz} Hz, a chunk when due (replan "
                                f"{self.params.replan})")
         return super().on_activate(state)  # enables the lifecycle publisher
@@ -275,6 +285,15 @@ class PolicyNode(LifecycleNode):
         gc.collect()  # give the checkpoint's memory back before a new one is loaded
 
     # ------------------------------------------------------------------ the tick
+    def _poll(self) -> None:
+        inputs, trigger = self.inputs, self._trigger
+        if inputs is None or trigger is None:
+            return
+        with inputs.lock:
+            ready = inputs.resampler.ready_time_s()
+        if trigger.due(self._now_s(), ready):
+            self._tick()
+
     def _tick(self) -> None:
         # Local references: deactivate/cleanup run on the default group and may clear these mid-tick.
         ticker, publisher, status_pub = self.ticker, self._chunk_pub, self._status_pub

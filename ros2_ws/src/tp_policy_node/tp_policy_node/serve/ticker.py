@@ -16,6 +16,7 @@ node publishes it as its liveness signal, the harness hands it to the bridge cor
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -81,6 +82,28 @@ class TickOutcome:
 
 
 NOT_DUE = "not due"  # TickOutcome.key of a tick at which the schedule starts no inference
+
+
+class TickTrigger:
+    """When the node ticks: as soon as the observation of a new grid tick is complete (every input has data at or
+    after it), as the lockstep harness ticks right after each grid tick once its streams are in; and at the
+    latest one period after the last tick, so a stalled input still gets its warning and the node's status
+    still goes out. A timer of a fixed phase would take each observation up to a period late (measured over
+    ROS: one tick late, which made the receding horizon replan every 5 ticks instead of the evaluated 7)."""
+
+    def __init__(self, period_s: float):
+        self.period_s = float(period_s)
+        self.last_ready_s: float | None = None
+        self.next_tick_s = -math.inf
+
+    def due(self, now_s: float, ready_s: float | None) -> bool:
+        new = ready_s is not None and (self.last_ready_s is None or ready_s > self.last_ready_s + 1e-9)
+        if not new and now_s < self.next_tick_s - 1e-9:
+            return False
+        if ready_s is not None:
+            self.last_ready_s = ready_s if self.last_ready_s is None else max(self.last_ready_s, ready_s)
+        self.next_tick_s = now_s + self.period_s
+        return True
 
 
 class PolicyTicker:

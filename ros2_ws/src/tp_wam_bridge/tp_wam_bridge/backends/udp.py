@@ -34,6 +34,10 @@ class UdpBackendConfig:
     n_follower: int = 7
     n_leader: int = 7
     n_hand: int = 4
+    # True: a state's time is the server's stamp (a simulated cell on sim time stamps its simulated time, so the
+    # bridge sees the states at the times they were simulated); False: this side's receive time (a real server's
+    # clock is not the bridge's).
+    stamp_from_server: bool = False
 
 
 @dataclass
@@ -59,6 +63,7 @@ class UdpBackend:
         self.server = (self.config.server_host, self.config.server_port)
         self._seq = 0
         self._last_seq = -1
+        self._read_seq = -1
         self._state: CellState | None = None
         self.last_flags = 0
 
@@ -94,12 +99,26 @@ class UdpBackend:
         return self.sock.getsockname()
 
     # ------------------------------------------------------------------------------------------ cycle
+    def wait_for_state(self, timeout_s: float) -> bool:
+        """Block up to `timeout_s` (wall time) until a STATE newer than the last read one arrives (True), for a
+        loop stepped by the server (lockstep on sim time); False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._drain()
+            if self._last_seq > self._read_seq:
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            select.select([self.sock], [], [], remaining)
+
     def read(self) -> CellState:
         self._drain()
         if self._state is None:
             raise BackendError("udp backend read before the first state (open() first)")
         state = self._state
-        t = self.clock()
+        self._read_seq = self._last_seq
+        t = state.t_s if self.config.stamp_from_server else self.clock()
         hand = state.hand
         if self.hand is not None:
             hand = self.hand.state() or hand
@@ -151,5 +170,5 @@ class UdpBackend:
             self.last_flags = msg.flags
             if msg.flags & proto.COMMAND_TIMEOUT:
                 cnt.server_holding += 1
-            now = self.clock()
+            now = msg.header.stamp_ns * 1e-9 if self.config.stamp_from_server else self.clock()
             self._state = msg.to_cell_state(now, now, self._state)

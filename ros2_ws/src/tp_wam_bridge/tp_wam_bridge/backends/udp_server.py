@@ -43,13 +43,17 @@ class ServerCounters:
 class UdpReferenceServer:
     def __init__(self, cell, host: str = "127.0.0.1", port: int = 0, command_timeout_s: float = 0.05,
                  external_torque: Callable[[float], np.ndarray | None] | None = None,
-                 clock: Callable[[], float] = time.monotonic, lockstep_timeout_s: float = 0.0):
+                 clock: Callable[[], float] = time.monotonic, lockstep_timeout_s: float = 0.0,
+                 stamp_clock: Callable[[], float] | None = None):
         """`clock` [s] measures command freshness: the wall clock on a real server; a simulated cell on sim time
         passes its simulated time, so a bridge that is slow in wall time but keeps up in sim time is not held.
         `lockstep_timeout_s` > 0: each cycle first waits (up to that long, wall time) for the client's command
-        answering the last state, so the simulated arms never run ahead of their controller (sim time only)."""
+        answering the last state, so the simulated arms never run ahead of their controller (sim time only).
+        `stamp_clock` [s]: what STATE's stamp_ns carries (None: the wall clock, as a real server's; on sim time
+        the simulated time of the state, which the bridge then stamps the state with)."""
         self.cell = cell
         self.clock = clock
+        self.stamp_clock = stamp_clock
         self.lockstep_timeout_s = float(lockstep_timeout_s)
         self._last_ack = -1
         self.command_timeout_s = float(command_timeout_s)
@@ -95,7 +99,8 @@ class UdpReferenceServer:
         if self.client is not None:
             st = self.cell.state()
             self._seq += 1
-            data = proto.encode_state(self._seq, time.time_ns(), max(self._last_cmd_seq, 0), st.follower, st.leader,
+            stamp_ns = time.time_ns() if self.stamp_clock is None else int(round(self.stamp_clock() * 1e9))
+            data = proto.encode_state(self._seq, stamp_ns, max(self._last_cmd_seq, 0), st.follower, st.leader,
                                       st.hand, flags)
             try:
                 self.sock.sendto(data, self.client)

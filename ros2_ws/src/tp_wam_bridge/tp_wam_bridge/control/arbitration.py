@@ -45,7 +45,7 @@ def chunk_problem(inputs: ArbitrationInputs) -> str | None:
     """Why the chunk in use cannot drive the arm now (None: it can): none yet, a silent policy node, a stale chunk,
     executed rows used up."""
     if inputs.chunk_age_s < 0:
-        return "waiting for a first valid chunk"
+        return "waiting for a first valid chunk (one planned after the request)"
     if inputs.policy_timeout_s > 0 and not inputs.policy_silent_s <= inputs.policy_timeout_s:
         silent = ("no policy status received yet" if math.isinf(inputs.policy_silent_s)
                   else f"no policy status for {inputs.policy_silent_s:.2f} s")

@@ -135,6 +135,7 @@ class BridgeCore:
         self._pending_chunks: deque = deque(maxlen=8)
         self._device_hand: HandCommandData | None = None
         self._policy_status_s = -math.inf  # when the policy node's last status arrived (bridge clock)
+        self._forget_chunk = False  # POLICY requested: drop the chunk in use at the next cycle
         self._urgent = True
 
         # Cycle state.
@@ -189,7 +190,15 @@ class BridgeCore:
         with self._lock:
             arb = self._arbitration
             t = self._t if math.isfinite(self._t) else 0.0
-            problem = chunk_problem(self._arbitration_inputs(t))
+            refused = self.arbitrator.estop_latched and not request.reset_estop
+            if request.mode == Mode.POLICY and self.arbitrator.mode != Mode.POLICY and not refused:
+                # The chunks so far were planned while another source drove the arm (an operator, HOLD): they
+                # assume motion that did not happen. POLICY starts from a chunk that arrives after this request.
+                self._forget_chunk = True
+                self._pending_chunks.clear()
+                problem = "waiting for a chunk planned after this request"
+            else:
+                problem = chunk_problem(self._arbitration_inputs(t))
             response = self.arbitrator.request(request, arb.leader_linked, problem)
             self._urgent = True
         log.info("SetMode %s (reset_estop=%s, %r): %s", request.mode.name, request.reset_estop, request.reason,
@@ -264,6 +273,9 @@ class BridgeCore:
             lead = ArmState(-math.inf, np.zeros(len(self.spec.leader.joints)), np.zeros(len(self.spec.leader.joints)))
         state = CellState(t, fol, lead, state.hand)
         with self._lock:
+            if self._forget_chunk:
+                self.executor.forget()
+                self._forget_chunk = False
             chunks = list(self._pending_chunks)
             self._pending_chunks.clear()
             device_hand = self._device_hand

@@ -359,6 +359,12 @@ class ChunkExecutor:
         return ExecutorStatus(self.active, int(p.chunk.sequence), self._target_row, p.end_of_execute_s - t_s,
                               t_s - p.chunk.stamp_s, self._dropped_rows, self._clamp_cycles)
 
+    def forget(self) -> None:
+        """Drop the chunk in use (POLICY was requested anew: a chunk planned while another source drove the arm
+        assumed an arm that did not follow it)."""
+        self.current = None
+        self._target_row = -1
+
     def time_left_s(self, t_s: float) -> float:
         """Until the last executed row of the chunk in use (negative once past it; nan: none)."""
         return math.nan if self.current is None else self.current.end_of_execute_s - t_s

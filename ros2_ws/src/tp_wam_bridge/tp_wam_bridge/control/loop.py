@@ -3,6 +3,10 @@
 The same `cycle()` runs in both modes:
 - lockstep (`run_lockstep`): back to back, as fast as the CPU allows, for the simulated cell (the backend's
   write advances simulated time by one period);
+- stepped by the backend (`wait_for_state` given, e.g. the udp backend's toward a simulated cell on sim time):
+  on its own thread, one cycle per new state, as soon as it arrives: the simulated arms wait for the answer to
+  each state (lockstep) and the loop never runs ahead of them or skips one; no new state within
+  STEP_WAIT_S (the cell paused or gone) runs no cycle;
 - real time (`start` / `run_realtime`): on its own thread against absolute deadlines t0 + k * period on the
   monotonic clock, so errors never accumulate (no drift). Each wait sleeps until `spin_s` before the deadline
   and busy-waits the rest (the OS wakes a sleeper up to a few 100 us late). A cycle that overruns the next
@@ -73,6 +77,7 @@ class ControlLoop:
         on_cycle: Callable[[CellState, CellCommand], None] | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
         phase_s: float = 0.0,
+        wait_for_state: Callable[[float], bool] | None = None,
     ):
         self.backend = backend
         self.controller = controller
@@ -84,6 +89,7 @@ class ControlLoop:
         self.gc_control = bool(gc_control)
         self.gc_collections = 0
         self.on_cycle = on_cycle
+        self.wait_for_state = wait_for_state
         self._clock_ns = clock_ns
         # Deadlines lie this far after whole periods from the start: on a stepped clock (sim time, which moves in
         # whole periods) half a period keeps every deadline clear of the clock's own ticks.
@@ -158,7 +164,10 @@ class ControlLoop:
             gc.freeze()
             gc.disable()
         try:
-            self._run_realtime(duration_s, managed_gc)
+            if self.wait_for_state is not None:
+                self._run_stepped(managed_gc)
+            else:
+                self._run_realtime(duration_s, managed_gc)
         finally:
             if managed_gc:
                 gc.unfreeze()
@@ -203,6 +212,24 @@ class ControlLoop:
                 counted = missed if end is None else max(0, min(missed, -(-(end - deadline) // period_ns)))
                 self.missed_deadlines += counted
                 deadline += missed * period_ns
+
+    STEP_WAIT_S = 0.05  # wall time a stepped loop waits for the next state before looking at stop() again
+
+    def _run_stepped(self, managed_gc: bool) -> None:
+        """One cycle per new state of the backend (lockstep with a simulated cell): no deadlines, no lateness."""
+        since_gc = 0
+        while not self._stop.is_set():
+            if not self.wait_for_state(self.STEP_WAIT_S):
+                continue
+            t0 = time.perf_counter()
+            self.cycle()
+            self._count(0.0, 0.0, 0.0, time.perf_counter() - t0)
+            since_gc += 1
+            if managed_gc and since_gc >= self.GC_EVERY:  # the young generations between states
+                n = self.gc_collections
+                gc.collect(2 if n % 12000 == 11999 else 1 if n % 20 == 19 else 0)
+                self.gc_collections += 1
+                since_gc = 0
 
     def _wait_until(self, deadline_ns: int, spin_ns: int) -> int:
         clock = self._clock_ns

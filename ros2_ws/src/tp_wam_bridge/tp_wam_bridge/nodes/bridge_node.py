@@ -80,11 +80,15 @@ class BridgeNode(Node):
         self.queue = PublishQueue(self._publish, capacity=self.params.publish_queue,
                                   on_error=lambda exc: log.error(f"publishing failed: {exc}"))
         config = self.core.config
-        # On sim time (use_sim_time:=true, /clock from sim_cell) the loop's deadlines are on the ROS clock: the
-        # bridge runs one cycle per simulated period however slow the machine, and the whole graph slows together.
+        # On sim time (use_sim_time:=true, /clock from sim_cell) the bridge runs one cycle per simulated period
+        # however slow the machine, and the whole graph slows together: toward the sim_cell node it is stepped by
+        # the simulated cell's states (lockstep: each state answered, none skipped, stamped with its simulated
+        # time); on another backend its deadlines are on the ROS clock.
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         pacing = {}
-        if self.sim_time:
+        if self.sim_time and self.setup.stepped:
+            pacing = {"wait_for_state": self.setup.backend.wait_for_state}
+        elif self.sim_time:
             pacing = {"clock_ns": lambda: self.get_clock().now().nanoseconds, "phase_s": 0.5 * self.core.period_s}
         self.loop = ControlLoop.from_config(self.setup.backend, self.core, config.loop, self.core.period_s,
                                             on_cycle=self._on_cycle, **pacing)
@@ -112,7 +116,8 @@ class BridgeNode(Node):
                 raise ConfigError("backend", f"the barrett_ros2 backend is not available: {exc}") from None
             return make_barrett_ros2_backend(self, self.params, self.spec, clock=self._now_s)
         return make_backend(self.params, self.spec, clock=self._now_s,
-                            on_hand_command=lambda cmd: self.core.on_hand_command(cmd))
+                            on_hand_command=lambda cmd: self.core.on_hand_command(cmd),
+                            sim_time=bool(self.get_parameter("use_sim_time").value))
 
     def _connect_and_run(self) -> None:
         """Open the backend (retrying with a growing delay: the server may start later), then run the loop."""

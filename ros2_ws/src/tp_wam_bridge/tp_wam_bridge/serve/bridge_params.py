@@ -114,6 +114,7 @@ class BackendSetup:
     backend: object  # tp_wam_bridge.backends.base.Backend
     cell: object | None = None  # the in-process SimCell (sim.link local)
     hand: object | None = None  # the BarrettHand driver (hand.port given)
+    stepped: bool = False  # the loop runs one cycle per state of the backend (`wait_for_state`): sim_cell on sim time
 
     def close(self) -> None:
         try:
@@ -128,9 +129,12 @@ def make_backend(
     spec: CellSpec,
     clock: Callable[[], float] = time.time,
     on_hand_command: Callable | None = None,
+    sim_time: bool = False,
 ) -> BackendSetup:
     """The backend `params` selects (not opened). `clock` stamps received states (the node's ROS clock);
-    `on_hand_command` receives a local scripted teleoperator's button presses (the bridge's /bhand/command)."""
+    `on_hand_command` receives a local scripted teleoperator's button presses (the bridge's /bhand/command).
+    `sim_time` with the sim_cell node (`sim.link: udp`): lockstep, the states stamped with their simulated time
+    and the loop stepped by them (`BackendSetup.stepped`)."""
     from tp_wam_bridge.backends.udp import UdpBackend, UdpBackendConfig
 
     hand = None
@@ -150,8 +154,9 @@ def make_backend(
             cfg = UdpBackendConfig(u.host, u.port, u.local_host, u.local_port, u.connect_timeout_s, *n)
         else:
             s = params.sim
-            cfg = UdpBackendConfig(s.host, s.port, "127.0.0.1", 0, 5.0, *n)
-        return BackendSetup(UdpBackend(cfg, clock=clock, hand=hand), hand=hand)
+            cfg = UdpBackendConfig(s.host, s.port, "127.0.0.1", 0, 5.0, *n, stamp_from_server=sim_time)
+        stepped = sim_time and params.backend == "sim"
+        return BackendSetup(UdpBackend(cfg, clock=clock, hand=hand), hand=hand, stepped=stepped)
     if params.backend == "sim":
         return _local_sim(params, spec, on_hand_command, hand)
     raise ConfigError("backend", "barrett_ros2 needs the ROS transport of the bridge node (nodes/bridge_node.py)")

@@ -250,7 +250,8 @@ class SimCellRuntime:
         self.server = UdpReferenceServer(served, params.host, params.port, params.command_timeout_s,
                                          external_torque=self._operator_push if self.operator else None,
                                          clock=(lambda: self.cell.t_s) if on_sim_time else time.monotonic,
-                                         lockstep_timeout_s=params.lockstep_timeout_s if params.clock == "sim" else 0)
+                                         lockstep_timeout_s=params.lockstep_timeout_s if params.clock == "sim" else 0,
+                                         stamp_clock=(lambda: self.t_s) if on_sim_time else None)
         self.real_time_factor = 0.0  # simulated seconds per wall second over the last report period
         self._camera_rates = {c.name: RateSchedule(c.fps) for c in spec.cameras} if params.cameras else {}
         self.cameras = None
