@@ -103,6 +103,26 @@ def test_a_silent_policy_node_holds_within_half_a_second(make_core, kinematic_ce
     assert core.mode == Mode.POLICY
 
 
+def test_policy_starts_from_a_chunk_planned_after_the_request(make_core, kinematic_cell):
+    """Chunks that came while the operator drove the arm are dropped when POLICY is asked for: they planned
+    motion from states the arm left long ago. The bridge holds until the next chunk, then runs it."""
+    core = make_core()
+    cell = kinematic_cell(READY_Q)
+    cell.run(core, 0.1, READY_Q)
+    assert core.mode == Mode.TELEOP
+    core.on_chunk(hold_chunk(cell.t, READY_Q + 0.02, sequence=1))
+    cell.run(core, 0.3, READY_Q)  # adopted while in TELEOP (the executor keeps the newest)
+    assert core.status().executor.sequence == 1
+    resp = core.request_mode(SetModeRequest(Mode.POLICY, reason="test"))
+    assert resp.accepted and "planned after this request" in resp.message
+    cell.run(core, 0.2, lambda t: cell.qf)
+    arb = core.arbitration_state()
+    assert arb.mode == Mode.HOLD and "one planned after the request" in arb.reason and arb.chunk_age_s < 0
+    core.on_chunk(hold_chunk(cell.t, READY_Q, sequence=2))
+    cell.step(core, cell.qf)
+    assert core.mode == Mode.POLICY and core.status().executor.sequence == 2
+
+
 class PushOperator:
     """A person who starts pushing the leader's J1 at t_start, harder and harder (N m per s)."""
 

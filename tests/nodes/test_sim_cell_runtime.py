@@ -128,3 +128,61 @@ def test_sim_cell_publishes_the_true_scene_state_at_the_spec_rate(sim_spec):
     layout = runtime.cell.layout
     np.testing.assert_allclose([values[names.index("mug_x")], values[names.index("mug_y")]], layout.mug_xy_m)
     assert values[names.index("mug_up_z")] == pytest.approx(1.0)
+
+
+def test_on_sim_time_the_bridge_is_stepped_by_the_cells_states_in_lockstep(sim_spec, wait_until):
+    """clock sim + the bridge's sim-time backend (the launch's use_sim_time:=true): every state of the simulated
+    cell is answered before the next step (no lockstep wait times out, none skipped), and the bridge sees each
+    state at its simulated time, 2 ms apart, however slow the loop is in wall time."""
+    p = params_from_values(SimCellNodeParams, {"port": 0, "clock": "sim", "cameras": False, "lockstep_timeout_s": 1.0})
+    runtime = SimCellRuntime(p, sim_spec)
+    runtime.start()
+    bridge = params_from_values(BridgeNodeParams, {"backend": "sim", "sim.port": runtime.address[1]})
+    setup = make_backend(bridge, sim_spec, sim_time=True)
+    assert setup.stepped and setup.backend.config.stamp_from_server
+    core = BridgeCore(bridge_config_for(bridge), sim_spec, *arm_models(bridge, sim_spec))
+    stamps = []
+    slow = {"s": 0.0}
+
+    def on_cycle(state, command):
+        stamps.append(state.t_s)
+        time.sleep(slow["s"])  # a loaded machine: the cell waits for the answer instead of stepping on
+
+    try:
+        setup.backend.open()
+        loop = ControlLoop(setup.backend, core, core.period_s, on_cycle=on_cycle,
+                           wait_for_state=setup.backend.wait_for_state)
+        loop.start()
+        assert wait_until(lambda: len(stamps) > 200, 20.0)
+        slow["s"] = 0.004  # twice the control period in wall time
+        n = len(stamps)
+        assert wait_until(lambda: len(stamps) > n + 100, 20.0)
+        timeouts = runtime.server.counters.lockstep_timeouts  # before the loop stops answering
+        loop.stop()
+    finally:
+        runtime.stop()
+        setup.close()
+    gaps = np.diff(stamps[5:])
+    np.testing.assert_allclose(gaps, 0.002, atol=1e-6)  # every simulated state, in order, at its own time
+    assert timeouts == 0
+    assert core.mode == Mode.TELEOP and core.arbitration_state().leader_linked
+    assert abs(stamps[-1] - runtime.t_s) < 0.01  # the simulated clock, not the wall clock or the loop's
+
+
+def test_the_cell_publishes_the_task_verdict_of_the_evaluations_judge(sim_spec):
+    """/sim/task_status: the task judge (sim/task_judge.py, the evaluation's) at 10 Hz of simulated time and on
+    every change; nobody acts, so the mug stays on the table and the episode does not end."""
+    statuses = []
+    p = params_from_values(SimCellNodeParams, {"port": 0, "clock": "sim", "real_time_factor": 2.0, "cameras": False,
+                                               "seed": 4, "task": "place"})
+    runtime = SimCellRuntime(p, sim_spec, on_task_status=statuses.append)
+    runtime.start()
+    time.sleep(0.5)
+    runtime.stop()
+    assert len(statuses) >= 3
+    stamps = [s.stamp_s for s in statuses]
+    assert all(b - a == pytest.approx(0.1, abs=0.003) for a, b in zip(stamps, stamps[1:]))
+    last = statuses[-1]
+    assert (last.task, last.seed, last.phase, last.mug_state) == ("place", 4, "none", "on_table")
+    assert not last.done and not last.success and last.end_reason == ""
+    assert last.elapsed_s == pytest.approx(runtime.t_s - runtime.judge.start_s, abs=0.11)
