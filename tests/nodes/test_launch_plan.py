@@ -73,18 +73,28 @@ STDLIB_OK = {"launch", "launch_ros", "lifecycle_msgs"}
 
 @pytest.mark.parametrize("path", LAUNCH_FILES, ids=lambda p: f"{p.parent.parent.name}/{p.name}")
 def test_launch_files_import_only_launch_launch_ros_and_the_standard_library(path):
-    """`ros2 launch` runs them under ROS's interpreter, which need not see the venv (no rosbags, no torch)."""
+    """`ros2 launch` runs them under ROS's interpreter, which need not see the venv (no rosbags, no torch); a module
+    beside them (their shared launch actions) may be imported if it keeps to the same rule, and is installed."""
     import sys
 
-    tree = ast.parse(path.read_text(), filename=str(path))
-    imported = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            imported.add((node.module or "").split(".")[0])
-    foreign = {m for m in imported if m not in STDLIB_OK and m not in sys.stdlib_module_names}
+    def imports(file):
+        tree = ast.parse(file.read_text(), filename=str(file))
+        found = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                found |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                found.add((node.module or "").split(".")[0])
+        return found
+
+    imported = imports(path)
+    siblings = {m for m in imported if (path.parent / f"{m}.py").is_file()}
+    for m in siblings:
+        imported |= imports(path.parent / f"{m}.py")
+    foreign = {m for m in imported - siblings if m not in STDLIB_OK and m not in sys.stdlib_module_names}
     assert not foreign, f"{path.name} imports {sorted(foreign)}"
+    setup = (path.parents[1] / "setup.py").read_text()
+    assert not siblings or 'glob("launch/*.py")' in setup, "a module beside the launch files must be installed"
 
 
 def test_demo_topics_are_the_converters_list(sim_spec):

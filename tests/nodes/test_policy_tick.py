@@ -167,3 +167,29 @@ def test_with_the_execute_schedule_a_chunk_comes_when_the_rows_run_out(bag, poli
         left = prev.stamp_s + 0.8 - t  # the previous chunk's executed rows left when the next one came
         assert lead - 0.1 - 1e-9 <= left < lead
         assert nxt.sequence == prev.sequence + 1
+
+
+def test_an_observation_found_not_due_is_not_used_later(bag, policy, sim_spec):
+    """A tick that found no chunk due consumes its observation: a later tick on the same (now older) observation
+    runs no inference; the next new observation does (the harness's ticks each have a new one)."""
+    from tp_policy_node.serve.replan import ReplanSchedule
+
+    inputs = PolicyInputs(Resampler(sim_spec))
+    clock = {"now": T0 + 1.502}
+    feed(bag, inputs, sim_spec, clock["now"])
+    schedule = ReplanSchedule("execute", 0.1, lead_s=0.3)
+    ticker = PolicyTicker(policy, inputs, clock=lambda: clock["now"], schedule=schedule)
+    first = ticker.tick(TickSettings(nfe=2))
+    ticker.delivered(first.chunk, clock["now"])
+    end = first.chunk.stamp_s + 0.8
+    clock["now"] = end - 0.31  # not due yet (0.31 s left > 0.3)
+    feed(bag, inputs, sim_spec, clock["now"])
+    ready = inputs.resampler.ready_time_s()
+    assert ticker.tick(TickSettings(nfe=2)).key == "not due"
+    clock["now"] = end - 0.29  # due now, but nothing new arrived since: no inference on the old observation
+    out = ticker.tick(TickSettings(nfe=2))
+    assert out.chunk is None and out.key == "no new observation" and inputs.resampler.ready_time_s() == ready
+    clock["now"] = end - 0.18
+    feed(bag, inputs, sim_spec, clock["now"])
+    out = ticker.tick(TickSettings(nfe=2))
+    assert out.chunk is not None and out.chunk.stamp_s > ready

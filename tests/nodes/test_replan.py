@@ -68,15 +68,15 @@ def test_a_fixed_lead_and_bad_settings():
         ReplanSchedule("execute", 0.1, lead_s=-1.0)
 
 
-def test_the_node_ticks_when_a_new_observation_is_complete_or_a_period_passed():
+def test_the_node_ticks_when_a_new_observation_is_complete_or_an_input_stalls():
     from tp_policy_node.serve.ticker import TickTrigger
 
     trigger = TickTrigger(0.1)
-    assert trigger.due(10.001, None)  # nothing complete yet: a tick (it says why no chunk), then a period
-    assert not trigger.due(10.050, None)
-    assert trigger.due(10.102, 10.0)  # grid tick 10.0 complete: at once
-    assert not trigger.due(10.110, 10.0) and not trigger.due(10.150, 10.0)
-    assert trigger.due(10.203, 10.2)  # the next one, 3 ms after its grid tick (not a period after the last tick)
-    assert not trigger.due(10.280, 10.2)
-    assert trigger.due(10.304, 10.2)  # an input stalled: once per period all the same (warning, status)
-    assert not trigger.due(10.350, 10.2) and trigger.due(10.360, 10.3)
+    assert trigger.due(10.001, None)  # nothing complete yet: a tick (it says why no chunk), then 1.5 periods
+    assert not trigger.due(10.140, None)
+    assert trigger.due(10.142, 10.1)  # grid tick 10.1 complete: at once
+    assert not trigger.due(10.150, 10.1) and not trigger.due(10.240, 10.1)
+    assert trigger.due(10.243, 10.2)  # the next one, 3 ms after its grid tick
+    assert not trigger.due(10.392, 10.2)
+    assert trigger.due(10.394, 10.2)  # an input stalled: a tick all the same (warning, status)
+    assert not trigger.due(10.420, 10.2) and trigger.due(10.430, 10.3)

@@ -15,7 +15,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+        ("share/" + package_name + "/launch", glob("launch/*.py")),
         ("share/" + package_name + "/specs", glob(package_name + "/specs/*.yaml")),
     ],
     install_requires=["setuptools"],

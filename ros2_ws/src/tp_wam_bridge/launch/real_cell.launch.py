@@ -8,21 +8,21 @@ The policy only proposes chunks: the arm follows them after `ros2 service call /
 bridge for POLICY mode (see docs/ros_bringup.md), and the operator takes over on the leader at any time.
 """
 
+import sys
+from pathlib import Path
+
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction, Shutdown
+from launch.actions import DeclareLaunchArgument, ExecuteProcess
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cell_launch_actions import required  # noqa: E402 - beside this file
+
 # Only launch, launch_ros and the standard library here (see sim_cell.launch.py).
-
-
-def required(reason: str) -> OpaqueFunction:
-    """`on_exit` of a process the cell needs: end the launch, unless it is already ending (Ctrl-C). A second
-    Shutdown event would shut launch_ros's adapter down twice: "Cannot shutdown a ROS adapter that is not running"."""
-    return OpaqueFunction(function=lambda context: [] if context.is_shutdown else [Shutdown(reason=reason)])
 
 
 def generate_launch_description():

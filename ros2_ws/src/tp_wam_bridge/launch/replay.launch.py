@@ -10,22 +10,22 @@ the bridge; the recorded cameras feed the policy (see tp_wam_bridge/serve/launch
 moves). `tools/replay.py BAG` does the same in one process, in lockstep, without ROS.
 """
 
+import sys
+from pathlib import Path
+
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction, Shutdown, TimerAction
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, TimerAction
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node, SetParameter
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cell_launch_actions import required  # noqa: E402 - beside this file
+
 # Only launch, launch_ros and the standard library here (see sim_cell.launch.py): the bag processes and their
 # topic moves come from tp_wam_bridge's `bag_process` (tp_wam_bridge/serve/launch_plan.py).
-
-
-def required(reason: str) -> OpaqueFunction:
-    """`on_exit` of a process the cell needs: end the launch, unless it is already ending (Ctrl-C). A second
-    Shutdown event would shut launch_ros's adapter down twice: "Cannot shutdown a ROS adapter that is not running"."""
-    return OpaqueFunction(function=lambda context: [] if context.is_shutdown else [Shutdown(reason=reason)])
 
 
 def generate_launch_description():
@@ -53,7 +53,7 @@ def generate_launch_description():
         # launch ends when the bag has played.
         TimerAction(period=arg("start_delay"), actions=[ExecuteProcess(
             cmd=[bag_process, "play-replay", "--spec", arg("spec"), "--bag", arg("bag"), "--rate", arg("rate")],
-            output="screen", on_exit=required("the replayed bag ended"),
+            output="screen", on_exit=required("the replayed bag ended", clean_exit_ends_it=True),
         )]),
         Node(
             package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",

@@ -12,23 +12,23 @@ The bridge and the policy are the very nodes that run on the real cell; only the
 With use_sim_time:=true the simulator is the clock (/clock) and may run slower than real time.
 """
 
+import sys
+from pathlib import Path
+
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction, Shutdown
+from launch.actions import DeclareLaunchArgument, ExecuteProcess
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import LifecycleNode, Node, SetParameter
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cell_launch_actions import required  # noqa: E402 - beside this file
+
 # Launch files import only launch, launch_ros and the standard library: `ros2 launch` runs them under ROS's own
 # interpreter, which need not see the project's venv. What needs the cell spec (the recorder's topic list)
 # runs in tp_wam_bridge's `bag_process` executable. A process of the cell that dies ends the whole launch.
-
-
-def required(reason: str) -> OpaqueFunction:
-    """`on_exit` of a process the cell needs: end the launch, unless it is already ending (Ctrl-C). A second
-    Shutdown event would shut launch_ros's adapter down twice: "Cannot shutdown a ROS adapter that is not running"."""
-    return OpaqueFunction(function=lambda context: [] if context.is_shutdown else [Shutdown(reason=reason)])
 
 
 def generate_launch_description():

@@ -86,9 +86,9 @@ NOT_DUE = "not due"  # TickOutcome.key of a tick at which the schedule starts no
 
 class TickTrigger:
     """When the node ticks: as soon as the observation of a new grid tick is complete (every input has data at or
-    after it), as the lockstep harness ticks right after each grid tick once its streams are in; and at the
-    latest one period after the last tick, so a stalled input still gets its warning and the node's status
-    still goes out. A timer of a fixed phase would take each observation up to a period late (measured over
+    after it), as the lockstep harness ticks right after each grid tick once its streams are in; and 1.5 periods
+    after the last tick when none came, so a stalled input still gets its warning and the node's status still
+    goes out (such a tick starts no inference on an observation already considered: PolicyTicker.tick). A timer of a fixed phase would take each observation up to a period late (measured over
     ROS: one tick late, which made the receding horizon replan every 5 ticks instead of the evaluated 7)."""
 
     def __init__(self, period_s: float):
@@ -96,13 +96,15 @@ class TickTrigger:
         self.last_ready_s: float | None = None
         self.next_tick_s = -math.inf
 
+    STALL_PERIODS = 1.5  # without a new observation for this many periods, a tick all the same
+
     def due(self, now_s: float, ready_s: float | None) -> bool:
         new = ready_s is not None and (self.last_ready_s is None or ready_s > self.last_ready_s + 1e-9)
         if not new and now_s < self.next_tick_s - 1e-9:
             return False
         if ready_s is not None:
             self.last_ready_s = ready_s if self.last_ready_s is None else max(self.last_ready_s, ready_s)
-        self.next_tick_s = now_s + self.period_s
+        self.next_tick_s = now_s + self.STALL_PERIODS * self.period_s
         return True
 
 
@@ -119,6 +121,7 @@ class PolicyTicker:
         self.sequence = 0
         self.ticks = 0
         self.last_observation_s: float | None = None
+        self.considered_s: float | None = None  # newest observation a tick found no chunk due on
         self.skipped_no_new = 0
 
     def delivered(self, chunk: ChunkData, delivered_s: float) -> None:
@@ -146,6 +149,12 @@ class PolicyTicker:
         now = self.clock()
         self.ticks += 1
         if self.schedule is not None and not self.schedule.due(now):
+            # This observation was considered and no chunk was due: a later tick on it would start from a state
+            # that is older than the harness's ever is (its ticks each have a new one). The next new one is used.
+            with self.inputs.lock:
+                ready = resampler.ready_time_s()
+            if ready is not None:
+                self.considered_s = ready if self.considered_s is None else max(self.considered_s, ready)
             return TickOutcome(None, None, key=NOT_DUE)
         with self.inputs.lock:
             ready = resampler.ready_time_s()
@@ -162,7 +171,8 @@ class PolicyTicker:
                     key=f"stale {name}",
                     observation_s=ready,
                 )
-            if self.last_observation_s is not None and ready <= self.last_observation_s:
+            seen = max((t for t in (self.last_observation_s, self.considered_s) if t is not None), default=None)
+            if seen is not None and ready <= seen:
                 self.skipped_no_new += 1
                 return TickOutcome(None, None, key="no new observation", observation_s=ready)
             try:

@@ -24,7 +24,14 @@ from tp_wam_bridge.msgs.convert import ArbitrationData
 
 
 class RateSchedule:
-    """Due at k / rate_hz on a clock (the first call is due); skips slots that fell between calls."""
+    """Due at whole multiples k / rate_hz of the clock (the first call is due); skips slots that fell between calls.
+
+    Whole multiples, not multiples from the first call: a 50 Hz stream then has a sample at every 10 Hz grid tick,
+    as the lockstep runner's streams from a start at a whole second have (sim/lockstep.py), so the policy's
+    observation of a tick is complete when that tick's samples are in, not up to a period later.
+    """
+
+    EPS_S = 1e-6  # stamps of ~1.8e9 s carry ~1e-7 s of rounding
 
     def __init__(self, rate_hz: float):
         if not rate_hz > 0:
@@ -33,13 +40,10 @@ class RateSchedule:
         self.next_s = -math.inf
 
     def due(self, t_s: float) -> bool:
-        if t_s + 1e-9 < self.next_s:
+        if t_s + self.EPS_S < self.next_s:
             return False
-        if math.isinf(self.next_s):
-            self.next_s = t_s + self.period_s
-        else:
-            # the next slot after t on the phase of the first one
-            self.next_s += self.period_s * (math.floor((t_s + 1e-9 - self.next_s) / self.period_s) + 1)
+        # the next whole multiple of the period after t
+        self.next_s = (math.floor((t_s + self.EPS_S) / self.period_s) + 1) * self.period_s
         return True
 
 

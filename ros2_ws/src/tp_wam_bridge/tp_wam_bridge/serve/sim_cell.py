@@ -219,7 +219,9 @@ class SimCellRuntime:
         config = with_task(load_sim_config(params.config) if params.config else SimCellConfig(), params.task or None)
         # wall and sim clocks start at the wall time (stamps read like the live cell's); follow starts at 0 and
         # keeps an offset to the followed clock, set when the first recorded sample and clock tick are known.
-        start = 0.0 if params.clock == "follow" else time.time()
+        # A whole second: the streams' slots (serve/schedule.py) then fall on the policy's grid, as in the lockstep
+        # runner (whose cells start at 0).
+        start = 0.0 if params.clock == "follow" else float(math.floor(time.time()))
         self.config = replace(config, start_time_s=start)
         self.cell = SimCell(self.config, spec, seed=params.seed)
         self.judge = TaskJudge(self.cell, params.success_hold_s, params.seed)
