@@ -88,8 +88,9 @@ class TickTrigger:
     """When the node ticks: as soon as the observation of a new grid tick is complete (every input has data at or
     after it), as the lockstep harness ticks right after each grid tick once its streams are in; and 1.5 periods
     after the last tick when none came, so a stalled input still gets its warning and the node's status still
-    goes out (such a tick starts no inference on an observation already considered: PolicyTicker.tick). A timer of a fixed phase would take each observation up to a period late (measured over
-    ROS: one tick late, which made the receding horizon replan every 5 ticks instead of the evaluated 7)."""
+    goes out (such a tick starts no inference on an observation already considered: PolicyTicker.tick). A timer
+    of a fixed phase would take each observation up to a period late (measured over ROS: one tick late, which
+    made the receding horizon replan every 5 ticks instead of the evaluated 7)."""
 
     def __init__(self, period_s: float):
         self.period_s = float(period_s)
