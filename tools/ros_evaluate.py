@@ -45,7 +45,7 @@ from tp_policy_node.serve.params import DEPLOYED_BACKEND
 from tp_wam_bridge.cell_spec import BUILTIN_SPECS, load_cell_spec
 from tp_wam_bridge.config_io import ConfigError, save_json, save_yaml
 from tp_wam_bridge.control.config import load_bridge_config
-from tp_wam_bridge.sim.config import SimCellConfig, with_task
+from tp_wam_bridge.sim.config import SimCellConfig, load_sim_config, with_task
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -66,6 +66,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--success-hold-s", type=float, default=0.5, help="(the cell's judge uses its own, 0.5 s)")
     p.add_argument("--real-time-factor", type=float, default=1.0, help="the simulated cell's pace on sim time")
     p.add_argument("--bridge-config", default="", help="bridge YAML ('' = the shipped one)")
+    p.add_argument("--sim-config", default="", help="simulated cell YAML ('' = the built-in cell; --task overrides)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID of the episodes (default 100 + pid %% 100)")
     p.add_argument("--out", required=True, help="output folder: eval.json, logs/")
     p.add_argument("--allow-demo-seeds", action="store_true", help="evaluate on training scenes anyway")
@@ -116,7 +117,7 @@ def plan(args) -> tuple[LaunchSettings, list[tuple[int, str]], dict, EvalConfig,
                               ckpt=args.ckpt or "",
                               nfe=args.nfe, backend=args.backend, replan=args.replan,
                               cameras=bool(spec.policy_cameras), real_time_factor=args.real_time_factor,
-                              bridge_config=args.bridge_config)
+                              bridge_config=args.bridge_config, sim_config=args.sim_config)
     return settings, episodes, record, config, spec
 
 
@@ -189,7 +190,8 @@ def main(argv=None) -> int:
                   f"{r.duration_s:5.1f} s sim, {r.chunks} chunks, {wall_s:5.1f} s wall, {r.end_reason}", flush=True)
     finally:
         rclpy.try_shutdown(context=context)
-    sim_config = with_task(SimCellConfig(), settings.task or None)
+    sim_config = with_task(load_sim_config(args.sim_config) if args.sim_config else SimCellConfig(),
+                           settings.task or None)
     report = episodes_report(record, config, sim_config, bridge_config, nfe=args.nfe, sampler=None,
                              seeds={"first": episodes[0][0], "last": episodes[-1][0],
                                     "notes": ["over ROS: each episode's clock starts when POLICY starts"]},

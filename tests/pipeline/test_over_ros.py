@@ -93,3 +93,33 @@ def test_ctrl_c_reaches_the_whole_process_group(tmp_path):
     time.sleep(0.5)
     code, _ = stubborn.stop(timeout_s=1.0)
     assert code == -signal.SIGKILL
+
+
+def test_the_main_job_measures_the_headline_over_ros_where_ros_is_sourced(tmp_path, monkeypatch):
+    """Where this interpreter has rclpy and `ros2` the job runs tools/ros_evaluate.py on the headline checkpoint
+    after the lockstep evaluations, on every core; elsewhere it says why not, and the report says how to run it."""
+    from tp_policy_node.pipeline import main_job
+    from tp_policy_node.pipeline.config import MainJobConfig
+    from tp_policy_node.pipeline.report import over_ros_lines
+
+    cfg = MainJobConfig()
+    monkeypatch.setattr(main_job, "ros_missing", lambda: "rclpy is not importable here (test)")
+    job = main_job.MainJob(cfg, tmp_path / "a", echo=lambda _m: None)
+    assert "eval_ros" not in job.graph.stages and "rclpy" in job.ros_skipped
+    text = "\n".join(over_ros_lines(job, []))
+    assert "not run in this job (rclpy is not importable here (test))" in text and "tools/ros_evaluate.py" in text
+
+    monkeypatch.setattr(main_job, "ros_missing", lambda: None)
+    job = main_job.MainJob(cfg, tmp_path / "b", echo=lambda _m: None)
+    stage = job.graph.stages["eval_ros"]
+    assert {"train_temporal", "eval_temporal_nfe10", "eval_demo_replay"} <= set(stage.upstream)
+    jobs = {j.name: j for j in job.plan()}
+    ros = jobs["eval_ros"]
+    assert ros.argv[1].endswith("tools/ros_evaluate.py") and ros.cores == cfg.cores
+    args = dict(zip(ros.argv[2::2], ros.argv[3::2]))
+    assert args["--ckpt"].endswith("train/temporal") and args["--episodes"] == "20" and args["--nfe"] == "10"
+    assert (args["--backend"], args["--replan"], args["--spec"]) == ("auto", "execute", "cell_sim_privileged")
+    assert args["--out"].endswith("eval/over_ros") and "--sim-config" in args and "--bridge-config" in args
+    assert "eval_temporal_nfe10" in ros.deps
+    off = main_job.MainJob(MainJobConfig(ros_episodes=0), tmp_path / "c", echo=lambda _m: None)
+    assert "eval_ros" not in off.graph.stages and off.ros_skipped == "ros_episodes: 0"

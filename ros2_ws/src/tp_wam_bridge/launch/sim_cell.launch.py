@@ -39,6 +39,7 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("spec", default_value="cell_sim", description="cell spec (built-in name or YAML)"),
         DeclareLaunchArgument("seed", default_value="0", description="scene seed (mug and peg placement)"),
+        DeclareLaunchArgument("sim_config", default_value="", description="simulated cell YAML ('' = built-in)"),
         DeclareLaunchArgument("task", default_value="",
                               description="lift | place | hang ('' = the sim config's task, hang for the built-in)"),
         DeclareLaunchArgument("ckpt", default_value="", description="checkpoint to run; '' = no policy"),
@@ -65,6 +66,7 @@ def generate_launch_description():
             package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
             parameters=[{
                 "spec": string("spec"),
+                "config": string("sim_config"),
                 "seed": ParameterValue(arg("seed"), value_type=int),
                 "task": string("task"),
                 "clock": sim_clock,

@@ -56,6 +56,7 @@ class LaunchSettings:
     cameras: bool = True
     real_time_factor: float = 1.0
     bridge_config: str = ""
+    sim_config: str = ""
 
     def command(self, seed: int, port: int) -> list[str]:
         args = {"spec": self.spec, "task": self.task, "seed": str(seed), "use_sim_time": "true",
@@ -67,6 +68,8 @@ class LaunchSettings:
             args["replay_demo"] = self.replay_demo
         if self.bridge_config:
             args["bridge_config"] = self.bridge_config
+        if self.sim_config:
+            args["sim_config"] = self.sim_config
         return ["ros2", "launch", "tp_wam_bridge", "sim_cell.launch.py", *(f"{k}:={v}" for k, v in args.items())]
 
 

@@ -216,6 +216,9 @@ class MainJobConfig:
     # The demos themselves replayed as chunks through the bridge on their own scenes (0: skip): the success a
     # perfect imitator would have, which the report sets beside the policies' (evaluation/demo_replay.py).
     replay_episodes: int = 10
+    # The headline policy over the real ROS 2 graph (tools/ros_evaluate.py: sim_cell + bridge + the policy node on
+    # sim time, held-out scenes): run when this interpreter has rclpy and `ros2` (a sourced ROS 2 Jazzy); 0: never.
+    ros_episodes: int = 20
     target_success: float = 0.9  # issue 17: TP at 10 NFE >= 90 % over >= 30 held-out episodes
     target_success_1nfe: float = 0.8  # issue 17: and at 1 NFE >= 80 % (the plain policy's and the student's rows)
     # Where the report looks for the last study runs (tools/study.py writes <study>/table1.json there) to show
@@ -229,6 +232,8 @@ class MainJobConfig:
         self.demos.records_cameras(spec)  # demos.cameras: skip for a policy that needs a camera is refused here
         if self.replay_episodes < 0:
             raise ConfigError("replay_episodes", f"must be >= 0, got {self.replay_episodes}")
+        if self.ros_episodes < 0:
+            raise ConfigError("ros_episodes", f"must be >= 0, got {self.ros_episodes}")
         missing = sorted({r.method for r in self.runs} - set(self.training.methods))
         if missing:
             raise ConfigError("runs", f"evaluations of methods {missing} that training.methods does not train")
@@ -257,6 +262,7 @@ def quick_config() -> MainJobConfig:
         sim=SimCellConfig(),
         demos=DemosConfig(episodes=3),
         replay_episodes=1,
+        ros_episodes=0,  # the quick job checks the pipeline; tests/ros runs the ROS path
         training=TrainingConfig(methods=METHODS, steps=30, batch_size=16, threads=1,
                                 set={"val_every": 30, "ckpt_every": 30, "log_every": 5}),
         # backend eager: the CI variant checks the pipeline, not inference speed, and skips the int8 export.

@@ -294,6 +294,30 @@ class StageGraph:
         return self._add(Stage(name, "eval", fp, (dataset_stage,), out / "eval.json", build,
                                params={"replay": True}))
 
+    def over_ros(self, name: str, train_stage: str, base: EvalConfig, nfe: int, episodes: int, out: Path,
+                 after: tuple[str, ...] = ()) -> Stage:
+        """The checkpoint over the real ROS 2 graph (tools/ros_evaluate.py, one launch per held-out scene), after
+        the `after` stages and on every core: its nodes run beside each other, in real processes."""
+        fp = fingerprint("over_ros", self.fp(train_stage), to_dict(base), nfe, episodes, self.spec,
+                         self._sim_record(), self._bridge_record())
+        run_dir = self.stages[train_stage].artifact
+
+        def build(stage: Stage) -> Job:
+            def prepare() -> None:
+                shutil.rmtree(out, ignore_errors=True)
+                out.mkdir(parents=True, exist_ok=True)
+                self._write_cell_configs()
+
+            argv = tool("ros_evaluate.py") + [
+                "--ckpt", str(run_dir), "--episodes", str(episodes), "--seed", str(base.seed), "--nfe", str(nfe),
+                "--backend", base.backend, "--replan", base.replan, "--max-episode-s", str(base.max_episode_s),
+                "--out", str(out), "--spec", self.spec, *self._sim_args(), *self._bridge_args()]
+            return Job(stage.name, argv, self.log(stage.name), deps=self._deps(stage), cores=self.cores,
+                       on_success=self._marker(stage), prepare=prepare)
+
+        return self._add(Stage(name, "eval", fp, (train_stage, *after), out / "eval.json", build,
+                               params={"over_ros": True}))
+
     def _evaluate_job(self, stage: Stage, cfg: dict, out: Path, what: list[str]) -> Job:
         """A tools/evaluate.py job writing out/eval.json, its EvalConfig saved beside the folder."""
         cfg_path = out.parent / f"{out.name}.eval_config.yaml"

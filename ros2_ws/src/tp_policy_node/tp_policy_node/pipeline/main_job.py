@@ -11,6 +11,8 @@ Output folder (default runs/demo/):
                                   rounds (rounds.jsonl), rollouts and checkpoints; its config beside it
     eval/<run>/                   closed-loop evaluations (tools/evaluate.py): eval.json, videos/, contact_sheet.png
     eval/demo_replay/             the demos replayed as chunks on their own scenes: the ceiling (--replay-demos)
+    eval/over_ros/                the headline policy over the real ROS 2 graph (tools/ros_evaluate.py), when the
+                                  job runs where ROS 2 Jazzy is sourced
     stages/<stage>.json           completion markers (pipeline/stages.py)
     logs/<stage>.log              each job's output
     timings.json                  wall and CPU time of every stage of every invocation
@@ -24,6 +26,8 @@ newest checkpoint; nothing half-written is ever read (stages.py, graph.py).
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -31,6 +35,15 @@ from tp_policy_node.pipeline.config import EvalRun, MainJobConfig
 from tp_policy_node.pipeline.graph import StageGraph
 from tp_policy_node.pipeline.jobs import Job
 from tp_wam_bridge.control.config import load_bridge_config
+
+
+def ros_missing() -> str | None:
+    """Why the evaluation over ROS cannot run from this interpreter (None: it can)."""
+    if importlib.util.find_spec("rclpy") is None:
+        return "rclpy is not importable here (run the job from a sourced ROS 2 Jazzy and its venv: docs/ros_bringup.md)"
+    if shutil.which("ros2") is None:
+        return "`ros2` is not on PATH (source ROS 2 Jazzy and ros2_ws/install/setup.bash)"
+    return None
 
 
 class MainJob:
@@ -51,6 +64,11 @@ class MainJob:
             g.evaluation(f"eval_{run.name}", source, run, config.eval, self.eval_dir(run.name))
         if config.replay_episodes:
             g.replay("eval_demo_replay", "dataset", config.eval, config.replay_episodes, self.replay_dir)
+        self.ros_skipped = ros_missing() if config.ros_episodes else "ros_episodes: 0"
+        method, nfe = config.headline
+        if self.ros_skipped is None and method in config.training.methods:
+            after = tuple(name for name in g.stages if name.startswith("eval_"))
+            g.over_ros("eval_ros", f"train_{method}", config.eval, nfe, config.ros_episodes, self.ros_dir, after)
 
     # ------------------------------------------------------------------------------------------ paths
     @property
@@ -82,6 +100,10 @@ class MainJob:
     @property
     def replay_dir(self) -> Path:
         return self.out / "eval" / "demo_replay"
+
+    @property
+    def ros_dir(self) -> Path:
+        return self.out / "eval" / "over_ros"
 
     def fp_eval(self, run: EvalRun) -> str:
         return self.graph.fp(f"eval_{run.name}")

@@ -377,6 +377,7 @@ def write_report(job, command: str | None = None) -> Path:
             + (f" It is below the target of {_pct(cfg.target_success)}." if s["success_rate"] < cfg.target_success
                else ""))
         add("")
+    lines += over_ros_lines(job, rows)
     if rows:
         plot_success_vs_nfe(rows, rdir / "success_vs_nfe.png")
         add("![success vs NFE](success_vs_nfe.png)")
@@ -502,6 +503,32 @@ def student_lines(job) -> list[str]:
             f"distillation, DAgger with the policy as its own expert; beyond the paper); {len(rounds)} rounds of "
             f"{st.rollout_episodes} rollouts and {st.steps} steps; {per_round}. Its rollout scenes are neither "
             "demo nor held-out scenes (evaluations there are refused)."]
+
+
+def over_ros_lines(job, rows: list[dict]) -> list[str]:
+    """The headline policy over the real ROS 2 graph (eval/over_ros, tools/ros_evaluate.py) beside its lockstep row
+    on the same scenes, or why it was not run."""
+    cfg = job.config
+    method, nfe = cfg.headline
+    report = _read_json(job.ros_dir / "eval.json")
+    if report is None:
+        why = getattr(job, "ros_skipped", None) or "no eval/over_ros/eval.json"
+        return [f"**Over ROS**: not run in this job ({why}); `python tools/ros_evaluate.py --ckpt "
+                f"{job.train_dir(method)} --episodes 20 --out {job.ros_dir}` measures it where ROS 2 Jazzy is "
+                "sourced.", ""]
+    s = report["summary"]
+    lo, hi = s["success_ci95"]
+    head = next((r for r in rows if r["method"] == method and r["nfe"] == nfe and not r.get("student")), None)
+    beside = ""
+    if head is not None:
+        beside = (f"; the lockstep evaluation of the same checkpoint: {_pct(head['success_rate'])} "
+                  f"({_pct(head['ci'][0])}-{_pct(head['ci'][1])}) over its {head['episodes']} episodes")
+    delay = s["delivery_delay_ms"]
+    return [f"**Over ROS** (`eval/over_ros`, tools/ros_evaluate.py: sim_cell + bridge + the `policy` node as "
+            f"`ros2 launch` starts them, on sim time, the node's default schedule and backend, judged by the cell's "
+            f"/sim/task_status): {SERIES_LABELS[method]} at {nfe} NFE {s['successes']}/{s['episodes']} "
+            f"({_pct(s['success_rate'])}, 95% interval {_pct(lo)}-{_pct(hi)}){beside}; observation-to-chunk delay "
+            f"median {_fmt(delay['median'], 1)} ms over ROS.", ""]
 
 
 def other_rungs(cfg) -> list[str]:
