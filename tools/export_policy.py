@@ -20,7 +20,8 @@ import json
 import sys
 
 from tp_policy_node.checkpoint import CheckpointError
-from tp_policy_node.policy.export import GATE_FRACTION, ExportConfig, ExportError, export_dir, export_policy
+from tp_policy_node.policy.export import GATE_FRACTION, ExportConfig, ExportError, export_dir
+from tp_policy_node.policy.policy import export_policy
 
 
 def main(argv=None) -> int:

@@ -21,12 +21,11 @@ from tp_policy_node.policy.export import (
     ExportConfig,
     chunk_gate,
     encoder_file,
-    export_policy,
     graph_digest,
     read_export,
     weights_sha256,
 )
-from tp_policy_node.policy.policy import Policy
+from tp_policy_node.policy.policy import Policy, export_policy
 from tp_policy_node.train.trainer import Trainer
 
 

@@ -99,15 +99,3 @@ def randn(shape, generator: torch.Generator | None, like: torch.Tensor) -> torch
 def lambda_grid(steps: int) -> list[float]:
     """The N + 1 grid points lambda_k = k / N, k = 0..N (method.md: never linspace(0, 1, N))."""
     return [k / steps for k in range(steps + 1)]
-
-
-def make_method(name: str, **params) -> GenerativeMethod:
-    """Build a method by name ('temporal', 'cfm', 'ddpm') with its parameters (see each class)."""
-    from tp_policy_node.generative.cfm import ConditionalFlowMatching
-    from tp_policy_node.generative.ddpm import DDPM
-    from tp_policy_node.generative.temporal import TemporalInterpolant
-
-    classes = {"temporal": TemporalInterpolant, "cfm": ConditionalFlowMatching, "ddpm": DDPM}
-    if name not in classes:
-        raise ValueError(f"unknown generative method {name!r} (choose from {', '.join(classes)})")
-    return classes[name](**params)

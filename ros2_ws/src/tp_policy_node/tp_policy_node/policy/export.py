@@ -392,24 +392,6 @@ def write_export(ckpt_dir: Path, record: dict, files: dict[str, bytes]) -> Path:
     return target
 
 
-def export_policy(ckpt_dir, data_path: str | None = None, config: ExportConfig | None = None,
-                  threads: int | None = None, force: bool = False) -> dict:
-    """Build `<ckpt>/export/` for a checkpoint (unless current and not `force`); -> its record."""
-    from tp_policy_node.policy.policy import Policy
-
-    policy = Policy.from_checkpoint(ckpt_dir, backend="eager")
-    path = policy.checkpoint_dir
-    weights = path / policy.meta["weights"]["file"]
-    if not force:
-        record, _ = read_export(path, weights)
-        if record is not None:
-            return record
-    record, files = build_export(policy.model, policy.meta, policy.state_norm, policy.low_dim_norm,
-                                 weights_sha256(weights), config, data_path, threads)
-    write_export(path, record, files)
-    return record
-
-
 def load_int8_graphs(ckpt_dir: Path, record: dict) -> dict[str, bytes]:
     return {name: (export_dir(ckpt_dir) / name).read_bytes() for name in record.get("files", [])}
 

@@ -13,7 +13,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from tp_policy_node.data.layout import DataLayout
-from tp_policy_node.generative.base import Field, GenerativeMethod, SampleResult, make_method
+from tp_policy_node.generative.base import Field, GenerativeMethod, SampleResult
+from tp_policy_node.generative.registry import make_method
 from tp_policy_node.models.film_mlp import FiLMMLP
 from tp_policy_node.models.obs_encoder import ObservationEncoder
 from tp_policy_node.models.unet1d import ConditionalUnet1D

@@ -42,7 +42,16 @@ from tp_policy_node.data.layout import DataLayout
 from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.observation import Observation
 from tp_policy_node.policy.config import PolicyConfig
-from tp_policy_node.policy.export import BODY_INT8, canonical_backend, encoder_file
+from tp_policy_node.policy.export import (
+    BODY_INT8,
+    ExportConfig,
+    build_export,
+    canonical_backend,
+    encoder_file,
+    read_export,
+    weights_sha256,
+    write_export,
+)
 from tp_policy_node.policy.model import PolicyModel
 from tp_policy_node.policy.processing import chunk_positions, observation_batch
 from tp_policy_node.policy.runtime import FrameFeatureCache, OnnxImageEncoder, OnnxUnetBody
@@ -311,3 +320,19 @@ class Policy:
             "p95_ms": float(np.percentile(ms, 95)),
             "max_ms": float(ms.max()),
         }
+
+
+def export_policy(ckpt_dir, data_path: str | None = None, config: ExportConfig | None = None,
+                  threads: int | None = None, force: bool = False) -> dict:
+    """Build `<ckpt>/export/` for a checkpoint (unless current and not `force`); -> its record."""
+    policy = Policy.from_checkpoint(ckpt_dir, backend="eager")
+    path = policy.checkpoint_dir
+    weights = path / policy.meta["weights"]["file"]
+    if not force:
+        record, _ = read_export(path, weights)
+        if record is not None:
+            return record
+    record, files = build_export(policy.model, policy.meta, policy.state_norm, policy.low_dim_norm,
+                                 weights_sha256(weights), config, data_path, threads)
+    write_export(path, record, files)
+    return record
