@@ -62,6 +62,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--backend", default=DEPLOYED_BACKEND, choices=["auto", "eager", "onnx", "int8"],
                    help="the policy node's backend (default: its own default, auto)")
     p.add_argument("--replan", default="execute", choices=["execute", "tick"], help="the node's schedule")
+    p.add_argument("--threads", type=int, default=0, help="the policy node's CPU threads (0: its default)")
     p.add_argument("--max-episode-s", type=float, default=25.0, help="simulated seconds after POLICY began")
     p.add_argument("--success-hold-s", type=float, default=0.5, help="(the cell's judge uses its own, 0.5 s)")
     p.add_argument("--real-time-factor", type=float, default=1.0, help="the simulated cell's pace on sim time")
@@ -117,7 +118,7 @@ def plan(args) -> tuple[LaunchSettings, list[tuple[int, str]], dict, EvalConfig,
                               ckpt=args.ckpt or "",
                               nfe=args.nfe, backend=args.backend, replan=args.replan,
                               cameras=bool(spec.policy_cameras), real_time_factor=args.real_time_factor,
-                              bridge_config=args.bridge_config, sim_config=args.sim_config)
+                              bridge_config=args.bridge_config, sim_config=args.sim_config, threads=args.threads)
     return settings, episodes, record, config, spec
 
 

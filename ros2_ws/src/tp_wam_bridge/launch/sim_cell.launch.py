@@ -46,6 +46,7 @@ def generate_launch_description():
         DeclareLaunchArgument("replay_demo", default_value="",
                               description="DATASET.hdf5:DEMO: the policy node plays that demo's rows as its chunks"),
         DeclareLaunchArgument("device", default_value="cpu", description="policy torch device"),
+        DeclareLaunchArgument("threads", default_value="1", description="policy CPU threads (0 = all cores)"),
         DeclareLaunchArgument("nfe", default_value="10", description="policy integration steps"),
         DeclareLaunchArgument("replan", default_value="execute",
                               description="execute (receding horizon: predict 16, execute 8) | tick"),
@@ -88,7 +89,8 @@ def generate_launch_description():
             condition=ckpt_given,
             parameters=[{"ckpt": string("ckpt"), "replay_demo": string("replay_demo"), "device": string("device"),
                          "spec": string("spec"), "nfe": ParameterValue(arg("nfe"), value_type=int),
-                         "replan": string("replan"), "backend": string("backend")}],
+                         "replan": string("replan"), "backend": string("backend"),
+                         "threads": ParameterValue(arg("threads"), value_type=int)}],
         ),
         ExecuteProcess(
             cmd=[ExecutableInPackage("bag_process", "tp_wam_bridge"), "record-demo", "--spec", arg("spec"),

@@ -57,6 +57,7 @@ class LaunchSettings:
     real_time_factor: float = 1.0
     bridge_config: str = ""
     sim_config: str = ""
+    threads: int = 0  # the policy node's CPU threads (0: its default)
 
     def command(self, seed: int, port: int) -> list[str]:
         args = {"spec": self.spec, "task": self.task, "seed": str(seed), "use_sim_time": "true",
@@ -70,6 +71,8 @@ class LaunchSettings:
             args["bridge_config"] = self.bridge_config
         if self.sim_config:
             args["sim_config"] = self.sim_config
+        if self.threads:
+            args["threads"] = str(self.threads)
         return ["ros2", "launch", "tp_wam_bridge", "sim_cell.launch.py", *(f"{k}:={v}" for k, v in args.items())]
 
 

@@ -38,8 +38,8 @@ class PolicyNodeParams:
     device: str = param("cpu", "torch device: cpu, cuda, cuda:N or auto")
     backend: str = param(DEPLOYED_BACKEND, "eager | onnx | int8 | auto (the fastest that passed the checkpoint's int8 "
                          "accuracy gate, else onnx fp32; eager on a GPU)")
-    threads: int = param(0, "torch CPU threads (0 = torch's default; 1 leaves the other cores to the bridge)",
-                         min=0, max=256)
+    threads: int = param(1, "CPU threads of torch and ONNX Runtime (1, as every evaluation runs it, leaves the other "
+                         "cores to the bridge and the cameras; 0 = torch's default, all cores)", min=0, max=256)
     nfe: int = param(10, "integration steps per chunk", min=1, max=1000, dynamic=True)
     sampler: str = param("", "ode | sde | heun (temporal), ddpm | ddim (ddpm); '' = the method's default",
                          dynamic=True)
