@@ -95,8 +95,26 @@ def test_a_main_job_report_shows_the_other_rungs_of_the_last_study_runs(tmp_path
     tp = next(r for r in rows if "| TP |" in r)
     assert "| 75 +- 0 % |" in tp and "1 x 1 x 4" in tp and "2026-12-17 03:00 UTC" in tp
     assert "python tools/study.py --out lift_new" in text and "lift_old" not in text and "place_run" not in text
+    assert "`hang`: no measurement on record" in text  # a rung with nothing on record says so
     empty = "\n".join(other_rungs(dataclasses.replace(cfg, study_results=str(tmp_path / "none"))))
-    assert "No study run of another task is on record" in empty
+    assert "`lift`: no measurement on record" in empty and "`hang`: no measurement on record" in empty
+
+    # The project's current results (status.yaml) beside the studies: per rung and observation the newer wins.
+    (results / "status.yaml").write_text(
+        "rows:\n"
+        "  - {task: lift, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 19, episodes: 20,"
+        " date: '2026-12-20', machine: m, budget: '100 demos, 3000 x 256', reproduce: cmd-lift}\n"
+        "  - {task: lift, spec: cell_sim_privileged, method: CFM, nfe: 10, path: lockstep, successes: 2, episodes: 20,"
+        " date: '2026-12-02', machine: m, budget: b, reproduce: cmd-old}\n"
+        "  - {task: hang, spec: cell_sim_privileged_relative, method: TP, nfe: 10, path: lockstep, successes: 67,"
+        " episodes: 90, note: hung, date: '2026-12-23', machine: m, budget: '150 demos, 6000 x 256', reproduce: cmd-h}\n"
+        "  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 1, episodes: 1,"
+        " date: '2026-12-24', machine: m, budget: b, reproduce: cmd-place}\n")
+    text = "\n".join(other_rungs(cfg))
+    assert "19/20 = 95 %" in text and "cmd-lift" in text and "2026-12-20" in text  # newer than the lift study
+    assert "lift_new" not in text and "cmd-old" not in text  # the study and the older row: replaced
+    assert "67/90 = 74 %" in text and "150 demos, 6000 x 256" in text and "no measurement" not in text
+    assert "cmd-place" not in text  # this job's own rung is this report's
 
 
 def test_a_method_trains_with_its_own_steps_and_is_evaluated_at_its_own_last_checkpoints(tmp_path):

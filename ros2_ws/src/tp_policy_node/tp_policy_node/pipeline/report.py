@@ -532,40 +532,69 @@ def over_ros_lines(job, rows: list[dict]) -> list[str]:
 
 
 def other_rungs(cfg) -> list[str]:
-    """The report's "other rungs" section: Table 1 of the last study run on every other task, as recorded in
-    `<study_results>/<study>/table1.json` (the newest per task and observation), with its command and date."""
-    out = ["## The other rungs (last study run)", ""]
-    records = []
-    for path in sorted(Path(cfg.study_results).glob("*/table1.json")):
+    """The report's "other rungs" section: for every other task of the ladder and every observation it was measured
+    with, the project's newest measurement: a row of the current results (`<study_results>/status.yaml`, the
+    README's status) or the last study's Table 1 (`<study_results>/<study>/table1.json`), whichever is newer, dated
+    and with its budget; a rung with neither says so."""
+    from tp_policy_node.pipeline.status import load_status
+    from tp_wam_bridge.sim.config import TASKS
+
+    out = ["## The other rungs (the project's newest measurements)", ""]
+    root = Path(cfg.study_results)
+    groups: dict[tuple[str, str], list[tuple[str, str, object]]] = {}  # (task, spec) -> [(date, kind, record)]
+    for path in sorted(root.glob("*/table1.json")):
         rec = _read_json(path)
         if rec and rec.get("rows") and rec.get("task") != cfg.sim.task:
-            records.append((path, rec))
-    newest: dict[tuple[str, str], tuple[Path, dict]] = {}
-    for path, rec in records:
-        key = (rec["task"], rec.get("spec", ""))
-        if key not in newest or rec.get("date_utc", "") > newest[key][1].get("date_utc", ""):
-            newest[key] = (path, rec)
-    if not newest:
-        out += [f"No study run of another task is on record in `{cfg.study_results}` (`tools/study.py` writes "
-                "`<study>/table1.json` there).", ""]
-        return out
-    out += ["Not this job's run: measured by `tools/study.py` with its own budget (below), on the tasks this job did "
-            "not run. Max / Average: success over the study's last checkpoints, mean +- std over its seeds.", "",
-            "| task | observation | demos | method | NFE | Max success | Average success | grasped | seeds x "
-            "checkpoints x episodes | budget | measured |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (task, spec), (_path, rec) in sorted(newest.items()):
-        for r in rec["rows"]:
-            out.append(
-                f"| `{task}` | {observation_kind(spec)} | {rec['demos']} {r['style']} | {METHOD_LABELS[r['method']]} | "
-                f"{r['nfe']} | {100 * r['max_mean']:.0f} +- {100 * r['max_std']:.0f} % | "
-                f"{100 * r['average_mean']:.0f} +- {100 * r['average_std']:.0f} % | {100 * r['grasped']:.0f} % | "
-                f"{r['seeds']} x {r['checkpoints']} x {r['episodes_per_evaluation']} | preset `{rec['preset']}`, "
-                f"{r.get('steps', rec['steps'])} x {rec['batch_size']} | {rec['date_utc']} |")
+            groups.setdefault((rec["task"], rec.get("spec", "")), []).append((rec["date_utc"][:10], "study",
+                                                                              (path, rec)))
+    status_path = root / "status.yaml"
+    try:
+        rows = load_status(status_path) if status_path.is_file() else ()
+    except ConfigError as exc:
+        rows = ()
+        out += [f"({status_path} could not be read: {exc})", ""]
+    for row in rows:
+        if row.task != cfg.sim.task and row.episodes is not None:
+            groups.setdefault((row.task, row.spec), []).append((row.date, "status", row))
+    study_rows, status_rows = [], []
+    for key in sorted(groups):
+        newest = max(date for date, _, _ in groups[key])
+        for date, kind, rec in groups[key]:
+            if date == newest:
+                (status_rows if kind == "status" else study_rows).append(rec)
+    measured = {task for task, _ in groups}
+    missing = [t for t in TASKS if t != cfg.sim.task and t not in measured]
+    out.append(f"Not this job's runs: for each other rung and observation the newest measurement on record in "
+               f"`{cfg.study_results}`, with its own budget.")
     out.append("")
-    for (task, _spec), (path, rec) in sorted(newest.items()):
-        reduced = f" Reduced protocol: {'; '.join(rec['reduced'])}." if rec.get("reduced") else ""
-        out.append(f"- `{task}`: `{rec['command']}` ({rec['date_utc']}, `{path}`).{reduced}")
-    out.append("")
+    if status_rows:
+        out += ["| task | observation | method | NFE | measured | success (95 % interval) | note | budget | date | "
+                "reproduce |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in status_rows:
+            out.append(f"| `{r.task}` | {r.observation} | {r.method} | {r.nfe if r.nfe is not None else '-'} | "
+                       f"{r.path} | {r.success()} | {r.note} | {r.budget} | {r.date} | {r.reproduce} |")
+        out.append("")
+    if study_rows:
+        out += ["Table 1 of a study (Max / Average: success over the study's last checkpoints, mean +- std over "
+                "its seeds):", "",
+                "| task | observation | demos | method | NFE | Max success | Average success | grasped | seeds x "
+                "checkpoints x episodes | budget | measured |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for _path, rec in study_rows:
+            for r in rec["rows"]:
+                out.append(
+                    f"| `{rec['task']}` | {observation_kind(rec.get('spec', ''))} | {rec['demos']} {r['style']} | "
+                    f"{METHOD_LABELS[r['method']]} | {r['nfe']} | {100 * r['max_mean']:.0f} +- "
+                    f"{100 * r['max_std']:.0f} % | {100 * r['average_mean']:.0f} +- {100 * r['average_std']:.0f} % | "
+                    f"{100 * r['grasped']:.0f} % | {r['seeds']} x {r['checkpoints']} x {r['episodes_per_evaluation']} "
+                    f"| preset `{rec['preset']}`, {r.get('steps', rec['steps'])} x {rec['batch_size']} | "
+                    f"{rec['date_utc']} |")
+        out.append("")
+        for path, rec in study_rows:
+            reduced = f" Reduced protocol: {'; '.join(rec['reduced'])}." if rec.get("reduced") else ""
+            out.append(f"- `{rec['task']}`: `{rec['command']}` ({rec['date_utc']}, `{path}`).{reduced}")
+        out.append("")
+    for task in missing:
+        out += [f"- `{task}`: no measurement on record in `{cfg.study_results}`.", ""]
     return out
 
 

@@ -1,0 +1,43 @@
+# The project's current results, one row each; README's status table and docs/results.md's current table are
+# rendered from this file (python tools/status_table.py --write) and tests/pipeline/test_status.py checks them.
+# Edit a row when a newer measurement replaces it; what it replaced stays in docs/results.md's history.
+rows:
+  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 86, episodes: 90,
+     note: "3 training seeds x 30 held-out scenes", date: "2026-12-23", machine: 2-vCPU AMD EPYC,
+     budget: "100 demos, 3000 x 256", reproduce: "`make demo` (seeds 1, 2: `training: {seed: N}`)"}
+  - {task: place, spec: cell_sim_privileged, method: TP one-step student, nfe: 1, path: lockstep, successes: 82,
+     episodes: 90, note: "3 seeds x 30; on-policy distillation, 2 rounds", date: "2026-12-23",
+     machine: 2-vCPU AMD EPYC, budget: "+ 2 x 300 steps", reproduce: "`make demo`"}
+  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 1, path: lockstep, successes: 45, episodes: 90,
+     note: "3 seeds x 30", date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`make demo`"}
+  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 20, episodes: 20,
+     note: "the checkpoint below, its 20 ROS scenes; receding horizon, backend auto", date: "2026-12-24",
+     machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`tools/evaluate.py --ckpt runs/demo/train/temporal --episodes 20 --latency cpu --max-episode-s 25`"}
+  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: over ROS, successes: 17, episodes: 20,
+     note: "sim_cell + bridge + policy node, sim time", date: "2026-12-24", machine: 2-vCPU AMD EPYC,
+     budget: "100 demos, 3000 x 256", reproduce: "`tools/ros_evaluate.py --ckpt runs/demo/train/temporal --episodes 20`"}
+  - {task: place, spec: cell_sim_privileged, method: demos replayed, nfe: null, path: over ROS, successes: null,
+     episodes: null, note: "through the policy node (`replay_demo:=`), their own scenes", date: "2026-12-24",
+     machine: 2-vCPU AMD EPYC, budget: "-", reproduce: "`tools/ros_evaluate.py --replay-demos runs/demo/data/demos.hdf5`"}
+  - {task: lift, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 20, episodes: 20,
+     note: "Table 1, one seed", date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`tools/study.py --config docs/results/study_lift_dp12000.yaml`"}
+  - {task: lift, spec: cell_sim_privileged, method: CFM, nfe: 10, path: lockstep, successes: 20, episodes: 20,
+     note: "Table 1, one seed", date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`tools/study.py --config docs/results/study_lift_dp12000.yaml`"}
+  - {task: lift, spec: cell_sim_privileged, method: DP (DDPM), nfe: 100, path: lockstep, successes: 19, episodes: 20,
+     note: "Table 1, one seed", date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "100 demos, 12000 x 256",
+     reproduce: "`tools/study.py --config docs/results/study_lift_dp12000.yaml`"}
+  - {task: hang, spec: cell_sim_privileged_relative, method: TP, nfe: 10, path: lockstep, successes: 67, episodes: 90,
+     note: "hung; grasped 79/90; 3 seeds x 30; demos with an operator up to 4 cm off the peg's axis",
+     date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
+     reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_near_s0.yaml` (s1, s2)"}
+  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 1, episodes: 20,
+     note: "does not work yet: the best of every recipe tried (cameras-only, what the real cell has)",
+     date: "2026-12-17", machine: 2-vCPU AMD EPYC, budget: "40 demos, 1500 x 64",
+     reproduce: "docs/results.md, Learning at the CPU budget (pB_cond)"}
+  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: over ROS, successes: null, episodes: null,
+     note: "not measured: no camera policy works yet", date: "2026-12-24", machine: "-", budget: "-",
+     reproduce: "`tools/ros_evaluate.py --ckpt <a camera checkpoint>`"}
