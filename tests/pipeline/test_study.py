@@ -107,7 +107,8 @@ def test_a_main_job_report_shows_the_other_rungs_of_the_last_study_runs(tmp_path
         "  - {task: lift, spec: cell_sim_privileged, method: CFM, nfe: 10, path: lockstep, successes: 2, episodes: 20,"
         " date: '2026-12-02', machine: m, budget: b, reproduce: cmd-old}\n"
         "  - {task: hang, spec: cell_sim_privileged_relative, method: TP, nfe: 10, path: lockstep, successes: 67,"
-        " episodes: 90, note: hung, date: '2026-12-23', machine: m, budget: '150 demos, 6000 x 256', reproduce: cmd-h}\n"
+        " episodes: 90, note: hung, date: '2026-12-23', machine: m, budget: '150 demos, 6000 x 256',"
+        " reproduce: cmd-h}\n"
         "  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 1, episodes: 1,"
         " date: '2026-12-24', machine: m, budget: b, reproduce: cmd-place}\n")
     text = "\n".join(other_rungs(cfg))
