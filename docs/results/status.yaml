@@ -16,10 +16,11 @@ rows:
      machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
      reproduce: "`tools/evaluate.py --ckpt runs/demo/train/temporal --episodes 20 --latency cpu --max-episode-s 25`"}
   - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: over ROS, successes: 17, episodes: 20,
-     note: "sim_cell + bridge + policy node, sim time", date: "2026-12-24", machine: 2-vCPU AMD EPYC,
+     note: "sim_cell + bridge + policy node, sim time, delay median 14 ms (a second run: 17/20)", date: "2026-12-24",
+     machine: 2-vCPU AMD EPYC,
      budget: "100 demos, 3000 x 256", reproduce: "`tools/ros_evaluate.py --ckpt runs/demo/train/temporal --episodes 20`"}
-  - {task: place, spec: cell_sim_privileged, method: demos replayed, nfe: null, path: over ROS, successes: null,
-     episodes: null, note: "through the policy node (`replay_demo:=`), their own scenes", date: "2026-12-24",
+  - {task: place, spec: cell_sim_privileged, method: demos replayed, nfe: null, path: over ROS, successes: 20,
+     episodes: 20, note: "through the policy node (`replay_demo:=`), their own scenes", date: "2026-12-24",
      machine: 2-vCPU AMD EPYC, budget: "-", reproduce: "`tools/ros_evaluate.py --replay-demos runs/demo/data/demos.hdf5`"}
   - {task: lift, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 20, episodes: 20,
      note: "Table 1, one seed", date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
