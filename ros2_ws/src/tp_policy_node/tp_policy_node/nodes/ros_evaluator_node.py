@@ -49,8 +49,8 @@ class EpisodeListener:
         n.create_subscription(PolicyStatus, t.policy_status,
                               self._guard(lambda m: episode.on_policy_status(msg_to_policy_status(m))), reliable(10))
         self.set_mode = n.create_client(SetMode, t.set_mode)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(n)
+        self.spinner = SingleThreadedExecutor(context=context)
+        self.spinner.add_node(n)
         self.thread = threading.Thread(target=self._spin, daemon=True, name="ros-evaluator")
         self.thread.start()
 
@@ -62,7 +62,7 @@ class EpisodeListener:
 
     def _spin(self) -> None:
         try:
-            self.executor.spin()
+            self.spinner.spin()
         except Exception:  # noqa: BLE001 - the context shuts down under it at the end
             pass
 
@@ -84,6 +84,6 @@ class EpisodeListener:
         return ("accepted: " if resp.accepted else "refused: ") + resp.message
 
     def close(self) -> None:
-        self.executor.shutdown(timeout_sec=5.0)
+        self.spinner.shutdown(timeout_sec=5.0)
         self.node.destroy_node()
         self.thread.join(5.0)
