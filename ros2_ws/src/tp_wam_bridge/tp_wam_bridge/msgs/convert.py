@@ -13,6 +13,7 @@ Every reader raises `MessageError` (a ValueError) that says which message type a
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -488,7 +489,21 @@ def msg_to_arbitration(msg: Any) -> ArbitrationData:
     )
 
 
-# ----------------------------------------------------------------------------------------- PolicyStatus
+# ----------------------------------------------------------------------------------------- flat status messages
+_CASTS = {"int": int, "float": float, "bool": bool, "str": str}
+
+
+def _flat_to_msg(factory: MessageFactory, ros_type: str, data) -> Any:
+    """A message of a header (stamped `data.stamp_s`) and scalar fields named as `data`'s dataclass fields."""
+    values = {f.name: _CASTS[f.type](getattr(data, f.name)) for f in dataclasses.fields(data) if f.name != "stamp_s"}
+    return factory.make(ros_type, header=make_header(factory, data.stamp_s), **values)
+
+
+def _msg_to_flat(cls, msg: Any):
+    values = {f.name: _CASTS[f.type](getattr(msg, f.name)) for f in dataclasses.fields(cls) if f.name != "stamp_s"}
+    return cls(stamp_s=stamp_to_s(msg.header.stamp), **values)
+
+
 @dataclass(frozen=True)
 class PolicyStatusData:
     """tp_msgs/PolicyStatus: the policy node's tick (its liveness signal and its schedule)."""
@@ -505,35 +520,13 @@ class PolicyStatusData:
 
 
 def policy_status_to_msg(factory: MessageFactory, status: PolicyStatusData) -> Any:
-    return factory.make(
-        "tp_msgs/msg/PolicyStatus",
-        header=make_header(factory, status.stamp_s),
-        tick=int(status.tick),
-        published=bool(status.published),
-        last_sequence=int(status.last_sequence),
-        replan=str(status.replan),
-        time_left_s=float(status.time_left_s),
-        replan_lead_s=float(status.replan_lead_s),
-        expected_delay_s=float(status.expected_delay_s),
-        problem=str(status.problem),
-    )
+    return _flat_to_msg(factory, "tp_msgs/msg/PolicyStatus", status)
 
 
 def msg_to_policy_status(msg: Any) -> PolicyStatusData:
-    return PolicyStatusData(
-        stamp_s=stamp_to_s(msg.header.stamp),
-        tick=int(msg.tick),
-        published=bool(msg.published),
-        last_sequence=int(msg.last_sequence),
-        replan=str(msg.replan),
-        time_left_s=float(msg.time_left_s),
-        replan_lead_s=float(msg.replan_lead_s),
-        expected_delay_s=float(msg.expected_delay_s),
-        problem=str(msg.problem),
-    )
+    return _msg_to_flat(PolicyStatusData, msg)
 
 
-# ----------------------------------------------------------------------------------------- TaskStatus
 @dataclass(frozen=True)
 class TaskStatusData:
     """tp_msgs/TaskStatus: the simulated cell's task as the scene judges it."""
@@ -552,36 +545,11 @@ class TaskStatusData:
 
 
 def task_status_to_msg(factory: MessageFactory, status: TaskStatusData) -> Any:
-    return factory.make(
-        "tp_msgs/msg/TaskStatus",
-        header=make_header(factory, status.stamp_s),
-        task=str(status.task),
-        seed=int(status.seed),
-        phase=str(status.phase),
-        phase_index=int(status.phase_index),
-        mug_state=str(status.mug_state),
-        success_now=bool(status.success_now),
-        done=bool(status.done),
-        success=bool(status.success),
-        end_reason=str(status.end_reason),
-        elapsed_s=float(status.elapsed_s),
-    )
+    return _flat_to_msg(factory, "tp_msgs/msg/TaskStatus", status)
 
 
 def msg_to_task_status(msg: Any) -> TaskStatusData:
-    return TaskStatusData(
-        stamp_s=stamp_to_s(msg.header.stamp),
-        task=str(msg.task),
-        seed=int(msg.seed),
-        phase=str(msg.phase),
-        phase_index=int(msg.phase_index),
-        mug_state=str(msg.mug_state),
-        success_now=bool(msg.success_now),
-        done=bool(msg.done),
-        success=bool(msg.success),
-        end_reason=str(msg.end_reason),
-        elapsed_s=float(msg.elapsed_s),
-    )
+    return _msg_to_flat(TaskStatusData, msg)
 
 
 # ----------------------------------------------------------------------------------------- SetMode
