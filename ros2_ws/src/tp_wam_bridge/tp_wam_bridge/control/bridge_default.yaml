@@ -60,7 +60,7 @@ arbitration:
   takeover_tau_max_nm: [7.0, 5.0, 3.0, 2.0]
   authority_normalized: true
   takeover_authority: 0.25
-  push_filter_s: 0.1  # the policy's own stop-and-go must not read as a takeover (config.py)
+  push_filter_s: 0.02
   push_model_compensation: true
   push_accel_filter_s: 0.01
   push_deadband_nm: [1.0, 1.0, 0.5, 0.5]

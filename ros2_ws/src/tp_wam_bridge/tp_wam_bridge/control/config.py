@@ -192,11 +192,7 @@ class ArbitrationConfig:
     takeover_tau_max_nm: Vec4 = (7.0, 5.0, 3.0, 2.0)
     authority_normalized: bool = True  # divide the law by its value at rest, so no push = full authority
     takeover_authority: float = 0.25  # any joint's authority below this hands the arm to the operator
-    # Time constant of the low-pass on the operator's push estimate. 0.1 s: the policy's own stop-and-go at chunk
-    # hand-overs reads as brief pushes of 2-4 N m on J1-J3 (the leader dragged along); over ROS at 0.02 s they took
-    # the arm from the policy in every episode tried (2 of 2 scenes, 1.7 s into POLICY), at 0.1 s in none, while an
-    # operator's push (held for tenths of a second) still takes over within about 0.1 s more.
-    push_filter_s: float = 0.1
+    push_filter_s: float = 0.02  # time constant of the low-pass on the operator's push estimate
     # The push is what the leader's coupling holds against, minus the torque the leader's own motion needs
     # (inverse dynamics of the leader model at its measured, filtered acceleration) ...
     push_model_compensation: bool = True

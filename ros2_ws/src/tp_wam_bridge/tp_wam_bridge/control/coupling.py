@@ -33,6 +33,7 @@ from tp_wam_bridge.control.config import TeleopConfig
 from tp_wam_bridge.control.setpoint import JointReference, clamp_for_torque, clamp_to_limits, clip, reference
 from tp_wam_bridge.control.trajectory import JerkLimitedStream
 from tp_wam_bridge.control.wrist import WRIST, WristOrientationMap
+from tp_wam_bridge.model import dynamics
 
 ARM = slice(0, 4)
 
@@ -202,7 +203,7 @@ class TeleopCoupling:
         push = np.zeros(4) if applied is None else -applied.torque_at(leader.q_rad, leader.dq_rad_s)[ARM]
         if self.push_model_compensation:
             m = self.leader_model
-            motion = pin.rnea(m.model, m.data, leader.q_rad, leader.dq_rad_s, self._leader_ddq)
+            motion = dynamics.rnea(m.model, m.data, leader.q_rad, leader.dq_rad_s, self._leader_ddq)
             motion -= pin.computeGeneralizedGravity(m.model, m.data, leader.q_rad)
             push += motion[ARM]
         return push

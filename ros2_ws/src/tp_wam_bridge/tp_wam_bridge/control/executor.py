@@ -37,7 +37,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from tp_wam_bridge.cell_spec import HAND_COMMAND_COLUMNS
 from tp_wam_bridge.control.config import ExecutorConfig
@@ -50,6 +49,7 @@ from tp_wam_bridge.control.setpoint import (
     reference,
 )
 from tp_wam_bridge.control.trajectory import JerkLimitedStream
+from tp_wam_bridge.model import dynamics
 from tp_wam_bridge.msgs.convert import ChunkData
 
 
@@ -387,13 +387,15 @@ def _tangents(rows: np.ndarray, times: np.ndarray) -> np.ndarray:
 
 
 class _InertiaTorque:
-    """M(q) ddq + C(q, dq) dq of an arm model (pinocchio RNEA on a gravity-free copy of the model)."""
+    """M(q) ddq + C(q, dq) dq of an arm model, armature included (RNEA on a gravity-free copy of the model)."""
 
     def __init__(self, arm_model):
         self._model = arm_model.model.copy()
+        # pinocchio 2 keeps the armature as a Python attribute of the model object, which copy() drops
+        self._model.armature = np.array(arm_model.model.armature, dtype=np.float64)
         self._model.gravity.linear = np.zeros(3)
         self._data = self._model.createData()
 
     def __call__(self, q_rad, dq_rad_s, ddq_rad_s2) -> np.ndarray:
-        """The torque [N m], in pinocchio's buffer: valid until the next call (add it, do not keep it)."""
-        return pin.rnea(self._model, self._data, q_rad, dq_rad_s, ddq_rad_s2)
+        """The torque [N m]."""
+        return dynamics.rnea(self._model, self._data, q_rad, dq_rad_s, ddq_rad_s2)

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from tp_wam_bridge.model import dynamics
+
 # ----------------------------------------------------------------------------------------- wam_facts.md tables
 
 
@@ -210,13 +212,11 @@ class ArmModel:
 
     def mass_matrix(self, q) -> np.ndarray:
         """(nq, nq) joint-space inertia matrix including the armature on the diagonal [kg m^2]."""
-        m = pin.crba(self.model, self.data, self._vec(q, "q"))
-        m = np.triu(m) + np.triu(m, 1).T  # crba fills the upper triangle only
-        return m
+        return dynamics.mass_matrix(self.model, self.data, self._vec(q, "q"))
 
     def forward_dynamics(self, q, dq, tau) -> np.ndarray:
-        """Joint accelerations ddq = M(q)^-1 (tau - C dq - g) with armature (pinocchio ABA) [rad/s^2]."""
-        return pin.aba(self.model, self.data, self._vec(q, "q"), self._vec(dq, "dq"), self._vec(tau, "tau")).copy()
+        """Joint accelerations ddq = M(q)^-1 (tau - C dq - g) with armature (ABA) [rad/s^2]."""
+        return dynamics.aba(self.model, self.data, self._vec(q, "q"), self._vec(dq, "dq"), self._vec(tau, "tau"))
 
     # -------------------------------------------------------------------- limits
     def clamp(self, q) -> np.ndarray:

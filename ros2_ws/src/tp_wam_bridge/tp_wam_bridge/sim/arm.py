@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from tp_wam_bridge.cell_io import ArmCommand, ArmState
+from tp_wam_bridge.model import dynamics
 from tp_wam_bridge.model.wam import ArmModel
 
 
@@ -162,12 +163,12 @@ class ArmDynamics:
             if self._refresh <= 0 or h != self._h:
                 # Implicit viscous damping and Coulomb friction use the joint's effective inertia, the
                 # diagonal of M (armature included).
-                inertia = np.diagonal(pin.crba(model, data, q)).copy()
+                inertia = np.diagonal(dynamics.mass_matrix(model, data, q)).copy()
                 self._damp = 1.0 / (1.0 + h * self.viscous_damping_nm_s / inertia)
                 self._friction_dv = h * self.coulomb_friction_nm / inertia
                 self._refresh, self._h = self.INERTIA_REFRESH_STEPS, h
             self._refresh -= 1
-            dq = (dq + h * pin.aba(model, data, q, dq, tau)) * self._damp
+            dq = (dq + h * dynamics.aba(model, data, q, dq, tau)) * self._damp
             # Coulomb friction as a velocity decrement that cannot reverse a joint:
             # sign(dq) max(|dq| - dv, 0), written with fewer array operations.
             dq = dq - np.minimum(np.maximum(dq, -self._friction_dv), self._friction_dv)
