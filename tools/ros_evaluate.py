@@ -28,6 +28,7 @@ from pathlib import Path
 from tp_policy_node.checkpoint import CheckpointError, read_policy_meta, resolve_checkpoint_dir
 from tp_policy_node.data.task import checkpoint_task
 from tp_policy_node.evaluation.config import HELD_OUT_SEED_BASE, EvalConfig
+from tp_policy_node.evaluation.episode import check_receding_horizon
 from tp_policy_node.evaluation.over_ros import (
     STARTUP_TIMEOUT_S,
     LaunchedCell,
@@ -93,16 +94,19 @@ def plan(args) -> tuple[LaunchSettings, list[tuple[int, str]], dict, EvalConfig,
     config.validate()
     if args.replay_demos:
         from tp_policy_node.data.dataset_file import DatasetFile
+        from tp_policy_node.data.layout import DataLayout
         from tp_policy_node.data.task import dataset_task
         from tp_policy_node.evaluation.demo_replay import replayable_demos
 
         with DatasetFile(args.replay_demos) as ds:
             spec, task = ds.spec, args.task or dataset_task(ds)
             demos, _ = replayable_demos(ds)
+            execute_steps = DataLayout.from_spec(spec).windows.execute if spec is not None else 0
         if spec is None or not demos:
             raise ConfigError("replay_demos", f"{args.replay_demos}: no demo with a traceable scene to replay")
         episodes = [(seed, f"{args.replay_demos}:{name}") for name, seed in demos[: args.episodes]]
-        record = {"path": str(args.replay_demos), "method": "demo_replay", "backend": "demo"}
+        record = {"path": str(args.replay_demos), "method": "demo_replay", "backend": "demo",
+                  "execute_steps": execute_steps}
     else:
         meta = read_policy_meta(resolve_checkpoint_dir(args.ckpt))
         own = checkpoint_sim_spec(meta)
@@ -113,7 +117,7 @@ def plan(args) -> tuple[LaunchSettings, list[tuple[int, str]], dict, EvalConfig,
         episodes = [(s, "") for s in seeds]
         record = {"path": str(args.ckpt), "method": (meta.get("method") or {}).get("name"), "step": meta.get("step"),
                   "backend": args.backend, "task": task, "cell_spec": spec.name,
-                  "observation": spec.observation_kind}
+                  "observation": spec.observation_kind, "execute_steps": meta["layout"]["windows"]["execute"]}
     settings = LaunchSettings(spec=args.spec or _spec_argument(spec, Path(args.out)), task=task or "",
                               ckpt=args.ckpt or "",
                               nfe=args.nfe, backend=args.backend, replan=args.replan,
@@ -167,6 +171,9 @@ def main(argv=None) -> int:
     try:
         settings, episodes, record, config, spec = plan(args)
         bridge_config = load_bridge_config(args.bridge_config or None)
+        # The bridge the launch starts reads this YAML: one that holds every chunk before its K rows run out
+        # would be measured as a failing policy.
+        check_receding_horizon(bridge_config, record["execute_steps"], 1.0 / spec.policy_rate_hz)
     except (ConfigError, CheckpointError) as exc:
         print(f"ros_evaluate.py: {exc}", file=sys.stderr)
         return 2

@@ -11,14 +11,14 @@ rows:
   - {task: place, spec: cell_sim_privileged, method: TP, nfe: 1, path: lockstep, successes: 45, episodes: 90,
      note: "3 seeds x 30", date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
      reproduce: "`make demo`"}
-  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 20, episodes: 20,
-     note: "the checkpoint below, its 20 ROS scenes; receding horizon, backend auto", date: "2026-12-24",
-     machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
-     reproduce: "`tools/evaluate.py --ckpt runs/demo/train/temporal --episodes 20 --latency cpu --max-episode-s 25`"}
-  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: over ROS, successes: 17, episodes: 20,
-     note: "sim_cell + bridge + policy node, sim time, delay median 14 ms (a second run: 17/20)", date: "2026-12-24",
-     machine: 2-vCPU AMD EPYC,
-     budget: "100 demos, 3000 x 256", reproduce: "`tools/ros_evaluate.py --ckpt runs/demo/train/temporal --episodes 20`"}
+  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 19, episodes: 20,
+     note: "the main job's checkpoint of 2026-12-24 on its 20 ROS scenes (28/30 on its 30); receding horizon, backend auto",
+     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`make demo` (report: eval/temporal_nfe10)"}
+  - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: over ROS, successes: 19, episodes: 20,
+     note: "the same checkpoint and scenes: sim_cell + bridge + policy node, sim time, delay median 14 ms",
+     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`make demo` with ROS sourced (eval/over_ros), or `tools/ros_evaluate.py --ckpt runs/demo/train/temporal --episodes 20`"}
   - {task: place, spec: cell_sim_privileged, method: demos replayed, nfe: null, path: over ROS, successes: 20,
      episodes: 20, note: "through the policy node (`replay_demo:=`), their own scenes", date: "2026-12-24",
      machine: 2-vCPU AMD EPYC, budget: "-", reproduce: "`tools/ros_evaluate.py --replay-demos runs/demo/data/demos.hdf5`"}
@@ -35,6 +35,10 @@ rows:
      note: "hung; grasped 79/90; 3 seeds x 30; demos with an operator up to 4 cm off the peg's axis",
      date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
      reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_near_s0.yaml` (s1, s2)"}
+  - {task: hang, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 24, episodes: 60,
+     note: "hung; grasped 41/60; 2 seeds x 30; world-frame scene state, plain demos (the same at 12000 steps)",
+     date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
+     reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_s0.yaml` (s1)"}
   - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 1, episodes: 20,
      note: "does not work yet: the best of every recipe tried (cameras-only, what the real cell has)",
      date: "2026-12-17", machine: 2-vCPU AMD EPYC, budget: "40 demos, 1500 x 64",

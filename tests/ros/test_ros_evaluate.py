@@ -43,3 +43,11 @@ def test_a_demo_replayed_through_the_policy_node_over_ros_does_the_task(tmp_path
     assert report["over_ros"]["launch"][:4] == ["ros2", "launch", "tp_wam_bridge", "sim_cell.launch.py"]
     assert "Cannot shutdown a ROS adapter" not in log and "Traceback" not in log, log[-3000:]
     assert not ep["events"], ep["events"]  # the launch ended cleanly on Ctrl-C
+    # a bridge YAML from before the receding horizon (stale after 0.5 s, less than the 8 rows' 0.8 s) would hold
+    # every chunk before its rows ran out and be measured as a failing policy: refused before any launch
+    old = tmp_path / "old_bridge.yaml"
+    old.write_text("executor: {chunk_timeout_s: 0.5}\n")
+    refused = _tool("ros_evaluate.py", "--replay-demos", data, "--episodes", 1, "--out", tmp_path / "refused",
+                    "--bridge-config", old)
+    assert refused.returncode == 2 and "executor.chunk_timeout_s" in refused.stderr, refused.stderr[-2000:]
+    assert not (tmp_path / "refused" / "logs").exists()
