@@ -79,18 +79,29 @@ def test_the_time_limit_counts_simulated_time_after_policy_began_and_errors_fail
 
 def test_ctrl_c_reaches_the_whole_process_group(tmp_path):
     """The launch and its children end on SIGINT to the group; one that ignores it is killed."""
-    child = ("import signal, subprocess, sys, time; "
-             "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)']); "
-             "signal.signal(signal.SIGINT, lambda *a: (p.wait(), sys.exit(0))); time.sleep(60)")
-    cell = LaunchedCell([sys.executable, "-c", child], tmp_path / "launch.log", env=None)
     import time
 
-    time.sleep(1.0)
+    def wait_for_line(path, line, timeout_s=60.0):
+        # Ctrl-C only once every process has its handlers: a signal during interpreter start-up can be lost
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if path.is_file() and line in path.read_text():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"{path} never said {line!r}: {path.read_text() if path.is_file() else ''}")
+
+    child = ("import signal, subprocess, sys, time; p = None; "
+             "signal.signal(signal.SIGINT, lambda *a: (p.wait(), sys.exit(0))); "
+             "p = subprocess.Popen([sys.executable, '-c', 'import time; print(\"child up\", flush=True); "
+             "time.sleep(60)']); time.sleep(60)")
+    cell = LaunchedCell([sys.executable, "-c", child], tmp_path / "launch.log", env=None)
+    wait_for_line(tmp_path / "launch.log", "child up")
     code, cpu = cell.stop(timeout_s=20.0)
     assert code == 0 and cpu >= 0.0  # the grandchild got the SIGINT too, else the parent's wait would hang
     stubborn = LaunchedCell([sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
-                             "signal.SIG_IGN); time.sleep(60)"], tmp_path / "stubborn.log", env=None)
-    time.sleep(0.5)
+                             "signal.SIG_IGN); print('ignoring', flush=True); time.sleep(60)"],
+                            tmp_path / "stubborn.log", env=None)
+    wait_for_line(tmp_path / "stubborn.log", "ignoring")
     code, _ = stubborn.stop(timeout_s=1.0)
     assert code == -signal.SIGKILL
 
