@@ -98,6 +98,18 @@ def test_ctrl_c_reaches_the_whole_process_group(tmp_path):
     wait_for_line(tmp_path / "launch.log", "child up")
     code, cpu = cell.stop(timeout_s=20.0)
     assert code == 0 and cpu >= 0.0  # the grandchild got the SIGINT too, else the parent's wait would hang
+    # started as under a CI runner or `nohup ... &`: SIGINT ignored, which processes without a handler of their own
+    # (a recorder) would inherit and keep
+    plain = ("import subprocess, sys, time; subprocess.Popen([sys.executable, '-c', 'import time; "
+             "print(\"child up\", flush=True); time.sleep(60)']); time.sleep(60)")
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        cell = LaunchedCell([sys.executable, "-c", plain], tmp_path / "plain.log", env=None)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    wait_for_line(tmp_path / "plain.log", "child up")
+    code, _ = cell.stop(timeout_s=20.0)
+    assert code == -signal.SIGINT, code  # Ctrl-C ended it, not the SIGKILL after the timeout
     stubborn = LaunchedCell([sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, "
                              "signal.SIG_IGN); print('ignoring', flush=True); time.sleep(60)"],
                             tmp_path / "stubborn.log", env=None)

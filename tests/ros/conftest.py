@@ -220,8 +220,12 @@ class RosProcess:
         self.cmd = [str(c) for c in cmd]
         self.log_path = log_path
         self._log = open(log_path, "wb")
+        from tp_policy_node.evaluation.over_ros import default_sigint
+
+        # default_sigint: under a CI runner or `nohup ... &` the tests inherit SIGINT ignored, and Ctrl-C would
+        # reach no process of the launch
         self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, env=env)
+                                     start_new_session=True, env=env, preexec_fn=default_sigint)
         self.pid = self.proc.pid
 
     def output(self) -> str:

@@ -76,6 +76,13 @@ class LaunchSettings:
         return ["ros2", "launch", "tp_wam_bridge", "sim_cell.launch.py", *(f"{k}:={v}" for k, v in args.items())]
 
 
+def default_sigint() -> None:
+    """In the launch's process, before exec: Ctrl-C back to its default. A program started in the background of a
+    script (`nohup ... &`, a CI runner) inherits SIGINT ignored, and so would every process of the launch: `stop()`'s
+    Ctrl-C would reach none of them and a recorder would never close its bag."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class LaunchedCell:
     """A `ros2 launch` in its own process group, its output in a log file; `stop()` is Ctrl-C to the group."""
 
@@ -85,7 +92,7 @@ class LaunchedCell:
         self._log = open(self.log_path, "wb")
         self._usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         self.proc = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, env=env)
+                                     start_new_session=True, env=env, preexec_fn=default_sigint)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
