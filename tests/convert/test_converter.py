@@ -48,7 +48,7 @@ def test_mcap_sqlite_zstd_and_lz4_chunks_give_the_same_dataset(make_bag, zstd_re
     np.testing.assert_allclose(np.diff(t), 0.1, atol=1e-6)
     # The follower columns are the synthetic trajectory at the ticks (interpolated from 500 Hz, < 1e-5 rad off).
     np.testing.assert_allclose(demo.obs["follower_joint_pos"], follower_q(t - T0), atol=2e-5)
-    assert demo.obs["front_image"].shape == (29, 96, 96, 3) and demo.obs["hand_joint_pos"].shape == (29, 4)
+    assert demo.obs["front_image"].shape == (29, 72, 108, 3) and demo.obs["hand_joint_pos"].shape == (29, 4)
     prov = demo.provenance
     assert prov["source_bag"] == str(mcap) and prov["t_start_s"] == t[0] and prov["ticks"] == 29
     assert prov["dropped_ticks_before"] == 1 and prov["bag_time_range_s"][0] < t[0]

@@ -42,7 +42,7 @@ def test_interpolation_is_exact_on_linear_motion(sim_spec):
     np.testing.assert_allclose(row.state[:7], 0.3 + 2.0 * (t - T0) * np.arange(1, 8), atol=1e-6)
     np.testing.assert_array_equal(row.state[7:], [0.1, -0.2])
     np.testing.assert_array_equal(row.low_dim, np.full(4, 0.5))
-    assert row.images["front"].shape == (96, 96, 3)
+    assert row.images["front"].shape == (72, 108, 3)  # the front view's region at its policy size
 
 
 def test_asof_and_receive_stamps(sim_spec):
@@ -88,7 +88,7 @@ def test_live_history_pads_with_first_row_after_start_and_after_gaps(sim_spec):
     obs = r.observation(T0 + 0.5)
     h = sim_spec.windows.horizon
     assert obs.state_history.shape == (h, 9) and obs.low_dim.shape == (2, 4)
-    assert obs.images["front"].shape == (2, 96, 96, 3)
+    assert obs.images["front"].shape == (2, 72, 108, 3)
     first = r.row(r.tick_of(T0 + 0.1))  # tick 0.0 has no sample at or before it (jitter)
     n_real = 5  # ticks 0.1 .. 0.5
     np.testing.assert_array_equal(obs.state_history[: h - n_real], np.repeat(first.state[None], h - n_real, 0))
@@ -151,6 +151,6 @@ def test_whole_bag_rows_wait_for_late_streams_and_skip_silence(sim_spec):
 def test_resize_to_policy(sim_spec):
     cam = sim_spec.camera("front")
     out = resize_to_policy(np.full((240, 320, 3), 7, np.uint8), cam)
-    assert out.shape == (96, 96, 3) and out.dtype == np.uint8 and np.all(out == 7)
+    assert out.shape == (72, 108, 3) and out.dtype == np.uint8 and np.all(out == 7)
     with pytest.raises(ValueError, match="uint8"):
         resize_to_policy(np.zeros((240, 320), np.float32), cam)

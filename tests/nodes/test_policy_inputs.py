@@ -59,7 +59,7 @@ def test_routed_messages_give_the_same_observation_as_direct_pushes(bag, sim_spe
     a, b = live.resampler.observation(ready), direct.observation(ready)
     np.testing.assert_array_equal(a.state_history, b.state_history)
     np.testing.assert_array_equal(a.images["front"], b.images["front"])
-    assert a.state_history.shape == (16, 9) and a.images["wrist"].shape == (2, 96, 96, 3)
+    assert a.state_history.shape == (16, 9) and a.images["wrist"].shape == (2, 48, 64, 3)
     assert live.received["follower"] > 900 and sum(live.refused.values()) == 0
 
 

@@ -139,11 +139,11 @@ def test_checkpoint_for_another_cell_spec_is_refused_naming_the_mismatch(tp_ckpt
     meta = json.loads((other / "policy.json").read_text())
     meta["cell_spec"]["cameras"][0]["policy_width"] = 64  # trained on another cell's front camera size
     (other / "policy.json").write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match=r"camera front policy size 64x96 != 96x96"):
+    with pytest.raises(CheckpointError, match=r"camera front policy size 64x72 != 108x72"):
         evaluate(other, EvalConfig(episodes=1), spec=load_cell_spec("cell_sim"))
     proc = tool("evaluate.py", "--ckpt", str(other), "--episodes", "1")
     assert proc.returncode == 2
-    assert "does not match cell spec 'wam_mug_hang_sim'" in proc.stderr and "64x96 != 96x96" in proc.stderr
+    assert "does not match cell spec 'wam_mug_hang_sim'" in proc.stderr and "64x72 != 108x72" in proc.stderr
 
 
 def test_a_demo_replayed_as_chunks_through_the_bridge_succeeds(quick_run, sim_spec):

@@ -46,6 +46,8 @@ def _small(name: str) -> CellSpec:
     data = load_cell_spec(name).to_dict()
     for cam in data["cameras"]:
         cam.update(width=80, height=60, intrinsics={k: v / 4 for k, v in cam["intrinsics"].items()})
+        if cam.get("policy_roi"):
+            cam["policy_roi"] = [v // 4 for v in cam["policy_roi"]]
     return CellSpec.from_dict(data)
 
 

@@ -25,6 +25,8 @@ def small_spec(sim_spec_dict):
     """The sim cell spec with 80 x 60 images (same topics and rates), to keep test bags small."""
     for cam in sim_spec_dict["cameras"]:
         cam.update(width=80, height=60, intrinsics={k: v / 4 for k, v in cam["intrinsics"].items()})
+        if cam.get("policy_roi"):
+            cam["policy_roi"] = [v // 4 for v in cam["policy_roi"]]
     return CellSpec.from_dict(sim_spec_dict)
 
 

@@ -92,16 +92,36 @@ class CameraSpec:
     policy_height: int
     intrinsics: Intrinsics
     max_staleness_s: float = 0.1  # an image older than this at a policy tick is stale
+    # (x, y, width, height) of the native frame the policy sees, resized to the policy size; None = the whole
+    # frame. A region of interest keeps the pixels of a far scene (the table in the front view) that a resize of
+    # the whole frame would average away.
+    policy_roi: tuple[int, int, int, int] | None = None
 
     @property
     def obs_key(self) -> str:
         return f"{self.name}_image"
+
+    def roi_fraction(self) -> tuple[float, float, float, float]:
+        """The region of interest as fractions of the native frame (the whole frame: (0, 0, 1, 1)): what a policy
+        depends on, whatever the camera's resolution."""
+        if self.policy_roi is None:
+            return 0.0, 0.0, 1.0, 1.0
+        x, y, w, h = self.policy_roi
+        return (round(x / self.width, 3), round(y / self.height, 3), round(w / self.width, 3),
+                round(h / self.height, 3))
 
     def validate(self) -> None:
         _check_positive(self.fps, "fps")
         for key in ("width", "height", "policy_width", "policy_height"):
             _check_positive(getattr(self, key), key)
         _check_positive(self.max_staleness_s, "max_staleness_s")
+        if self.policy_roi is not None:
+            if len(self.policy_roi) != 4:
+                raise ConfigError("policy_roi", f"must be [x, y, width, height], got {list(self.policy_roi)}")
+            x, y, w, h = self.policy_roi
+            if x < 0 or y < 0 or w < 1 or h < 1 or x + w > self.width or y + h > self.height:
+                raise ConfigError("policy_roi", f"[{x}, {y}, {w}, {h}] does not lie inside the {self.width}x"
+                                  f"{self.height} frame")
         if self.transport == "compressed" and not self.topic.endswith("/compressed"):
             raise ConfigError("topic", f"a compressed camera topic must end in /compressed, got {self.topic!r}")
 
@@ -334,6 +354,9 @@ class CellSpec:
                     f"camera {a.name} policy size {a.policy_width}x{a.policy_height} != "
                     f"{b.policy_width}x{b.policy_height}"
                 )
+            if a.roi_fraction() != b.roi_fraction():
+                problems.append(f"camera {a.name} region of interest {a.policy_roi} of {a.width}x{a.height} != "
+                                f"{b.policy_roi} of {b.width}x{b.height}")
         low_a = [(f.key, self.field_columns(f)) for f in self.conditioning.low_dim]
         low_b = [(f.key, other.field_columns(f)) for f in other.conditioning.low_dim]
         if low_a != low_b:

@@ -51,7 +51,8 @@ _TICK_SNAP = 1e-4
 
 # ----------------------------------------------------------------------------------------- images
 def resize_to_policy(rgb: np.ndarray, camera: CameraSpec) -> np.ndarray:
-    """An RGB frame at the camera's policy size (policy_width x policy_height), uint8 (h, w, 3).
+    """An RGB frame at the camera's policy size (policy_width x policy_height), uint8 (h, w, 3): its region of
+    interest (`policy_roi`, native pixels) cut out first when the spec has one.
 
     One frame through `tp_policy_node.data.images.resize_frames` (OpenCV area interpolation), the resize the
     training windows use, so a frame resized live equals one resized by the converter or the trainer.
@@ -59,7 +60,19 @@ def resize_to_policy(rgb: np.ndarray, camera: CameraSpec) -> np.ndarray:
     rgb = np.asarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"camera {camera.name}: expected a uint8 (H, W, 3) RGB frame, got {rgb.dtype} {rgb.shape}")
+    if camera.policy_roi is not None:
+        rgb = rgb[region_of_interest(camera, rgb.shape[1], rgb.shape[0])]
     return resize_frames(rgb[None], (camera.policy_height, camera.policy_width))[0]
+
+
+def region_of_interest(camera: CameraSpec, width: int, height: int) -> tuple[slice, slice]:
+    """(rows, cols) of the camera's `policy_roi` in a `width` x `height` frame: the region is given in the native
+    size's pixels and scaled with the frame (a stream at another resolution sees the same part of the view)."""
+    x, y, w, h = camera.policy_roi
+    sx, sy = width / camera.width, height / camera.height
+    left, top = int(round(x * sx)), int(round(y * sy))
+    right, bottom = max(left + 1, int(round((x + w) * sx))), max(top + 1, int(round((y + h) * sy)))
+    return slice(top, bottom), slice(left, right)
 
 
 FrameSource = np.ndarray | Callable[[], np.ndarray]

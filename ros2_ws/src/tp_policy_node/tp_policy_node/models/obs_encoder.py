@@ -1,4 +1,5 @@
-"""The observation encoder: one ResNet-18 (GroupNorm, spatial softmax) per camera + low-dim features.
+"""The observation encoder: one image encoder per camera (a ResNet-18 or a shallow keypoint trunk, both GroupNorm
+and a spatial softmax) + low-dim features.
 
 Input per step: images {camera: (B, To, h, w, 3) uint8} at the encoder's input size (the dataset and the policy
 resize with the same function, policy/processing.py), the low-dim window (B, To, L) normalized, and optionally
@@ -14,8 +15,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
+from tp_policy_node.models.conv_keypoints import ConvKeypointEncoder
 from tp_policy_node.models.resnet import ResNetImageEncoder
 
 
@@ -24,7 +27,7 @@ class ObservationEncoder(nn.Module):
         self,
         cameras: Sequence[str],
         image_hw: dict[str, tuple[int, int]],
-        crop_hw: tuple[int, int] | None,
+        crop_hw: tuple[int, int] | dict[str, tuple[int, int] | None] | None,
         obs_window: int,
         low_dim: int,
         state_cond_dim: int = 0,
@@ -33,21 +36,32 @@ class ObservationEncoder(nn.Module):
         num_keypoints: int = 32,
         feature_dim: int = 64,
         cond_hidden: Sequence[int] = (),
+        trunk: str = "resnet18",
+        conv_channels: Sequence[int] = (16, 32, 32),
+        conv_strides: Sequence[int] = (2, 1, 1),
+        shift_px: int = 0,
     ):
         super().__init__()
         self.cameras = tuple(cameras)
         self.image_hw = {cam: tuple(image_hw[cam]) for cam in self.cameras}
-        self.crop_hw = {cam: tuple(crop_hw) if crop_hw else self.image_hw[cam] for cam in self.cameras}
+        crops = crop_hw if isinstance(crop_hw, dict) else {cam: crop_hw for cam in self.cameras}
+        self.crop_hw = {cam: tuple(crops.get(cam) or self.image_hw[cam]) for cam in self.cameras}
         for cam in self.cameras:
             (h, w), (ch, cw) = self.image_hw[cam], self.crop_hw[cam]
             if ch > h or cw > w:
                 raise ValueError(f"encoder crop {ch}x{cw} is larger than camera {cam!r}'s input images {h}x{w}")
+        self.shift_px = int(shift_px)
         self.obs_window = obs_window
         self.low_dim = low_dim
         self.state_cond_dim = state_cond_dim
-        self.image_encoders = nn.ModuleDict(
-            {cam: ResNetImageEncoder(width, stages, num_keypoints, feature_dim) for cam in self.cameras}
-        )
+        def image_encoder() -> nn.Module:
+            if trunk == "conv":
+                return ConvKeypointEncoder(conv_channels, conv_strides, num_keypoints, feature_dim)
+            if trunk == "resnet18":
+                return ResNetImageEncoder(width, stages, num_keypoints, feature_dim)
+            raise ValueError(f"unknown image trunk {trunk!r} (resnet18 | conv)")
+
+        self.image_encoders = nn.ModuleDict({cam: image_encoder() for cam in self.cameras})
         self.feature_dim = feature_dim
         self.raw_dim = obs_window * (len(self.cameras) * feature_dim + low_dim) + state_cond_dim
         layers: list[nn.Module] = []
@@ -59,17 +73,24 @@ class ObservationEncoder(nn.Module):
         self.out_dim = width
 
     def crop_range(self, cam: str) -> tuple[int, int]:
-        """Largest valid crop offset (rows, cols) of a camera."""
+        """Largest valid crop offset (rows, cols) of a camera (in the frame padded by `shift_px`)."""
         (h, w), (ch, cw) = self.image_hw[cam], self.crop_hw[cam]
-        return h - ch, w - cw
+        return h - ch + 2 * self.shift_px, w - cw + 2 * self.shift_px
 
     def _crop(self, cam: str, frames: torch.Tensor, offsets: torch.Tensor | None) -> torch.Tensor:
-        """frames (B, To, 3, h, w) -> (B, To, 3, ch, cw); offsets (B, 2) or None for the centre crop."""
+        """frames (B, To, 3, h, w) -> (B, To, 3, ch, cw); offsets (B, 2) or None for the centre crop. Under a
+        random shift (DrQ, Yarats et al. 2021) training frames are first padded by `shift_px` (edge pixels
+        repeated), so a crop of the whole frame's size moves it by up to `shift_px`; inference takes the centre
+        crop of the unpadded frame."""
         ch, cw = self.crop_hw[cam]
         h, w = frames.shape[-2:]
         if offsets is None:
             top, left = (h - ch) // 2, (w - cw) // 2
             return frames[..., top : top + ch, left : left + cw]
+        if self.shift_px:
+            b, t = frames.shape[:2]
+            frames = F.pad(frames.reshape(b * t, *frames.shape[2:]), (self.shift_px,) * 4, mode="replicate")
+            frames = frames.reshape(b, t, *frames.shape[1:])
         corners = offsets.to("cpu").tolist()  # one transfer, not one per sample on a GPU
         rows = [frames[b, :, :, y : y + ch, x : x + cw] for b, (y, x) in enumerate(corners)]
         return torch.stack(rows)

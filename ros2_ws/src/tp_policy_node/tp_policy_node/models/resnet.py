@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def _group_norm(channels: int) -> nn.GroupNorm:
+def group_norm(channels: int) -> nn.GroupNorm:
     # Diffusion Policy's replace_bn_with_gn: channels // 16 groups (at least one).
     return nn.GroupNorm(max(1, channels // 16), channels)
 
@@ -26,12 +26,12 @@ class BasicBlock(nn.Module):
     def __init__(self, in_ch: int, out_ch: int, stride: int = 1):
         super().__init__()
         self.conv1 = nn.Conv2d(in_ch, out_ch, 3, stride, 1, bias=False)
-        self.norm1 = _group_norm(out_ch)
+        self.norm1 = group_norm(out_ch)
         self.conv2 = nn.Conv2d(out_ch, out_ch, 3, 1, 1, bias=False)
-        self.norm2 = _group_norm(out_ch)
+        self.norm2 = group_norm(out_ch)
         self.downsample = None
         if stride != 1 or in_ch != out_ch:
-            self.downsample = nn.Sequential(nn.Conv2d(in_ch, out_ch, 1, stride, bias=False), _group_norm(out_ch))
+            self.downsample = nn.Sequential(nn.Conv2d(in_ch, out_ch, 1, stride, bias=False), group_norm(out_ch))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         identity = x if self.downsample is None else self.downsample(x)
@@ -48,7 +48,7 @@ class ResNet18Trunk(nn.Module):
         if not 1 <= stages <= 4:
             raise ValueError(f"stages must be 1..4, got {stages}")
         self.stem = nn.Sequential(
-            nn.Conv2d(3, width, 7, 2, 3, bias=False), _group_norm(width), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1)
+            nn.Conv2d(3, width, 7, 2, 3, bias=False), group_norm(width), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1)
         )
         layers, ch = [], width
         for i in range(stages):

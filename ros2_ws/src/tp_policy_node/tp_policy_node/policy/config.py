@@ -4,8 +4,10 @@ Presets (parameter counts printed by tools/train.py and tools/bench_policy.py):
 - `cpu`   : the recipe measured closed loop at the CPU budget (issue 17, docs/results.md "Learning at the CPU
             budget"): the FiLM-MLP drift network (width 512, 3 blocks, dropout 0.1; `unet` keeps the small
             32/64/128 U-Net, 1.6M, as the alternative), a 2-layer conditioning encoder (256/256), and for Temporal
-            Policy the time-aligned source with eps 0.1; a narrow ResNet-18-shaped camera encoder (width 16, 0.7M
-            per camera) on images resized to 48x48 and cropped to 44x44.
+            Policy the time-aligned source with eps 0.1; per camera a shallow keypoint encoder (three convolutions,
+            total stride 4, spatial softmax over 32 keypoints; models/conv_keypoints.py) on the frames at their
+            stored policy size, randomly shifted by up to 4 px in training (issue 29: the narrow ResNet-18 on
+            44x44 crops, stride 32, gave its keypoints a 2x2 map).
 - `paper` : the paper's ~17M-parameter U-Net (down_dims 256/512, kernel 5, time embedding 128 -> 16.9M with two
             cameras) with a full-width ResNet-18 per camera at 96x96, crop 84x84.
 - `dp`    : Diffusion Policy's default U-Net (down_dims 512/1024/2048, kernel 5, time embedding 128 -> 255M),
@@ -95,13 +97,32 @@ class FiLMMLPConfig:
 
 
 @dataclass(frozen=True)
+class CameraEncoderConfig:
+    """One camera's input size, overriding the encoder-wide `resize` and `crop` (a detailed third-person view
+    beside a coarse wrist view)."""
+
+    resize: tuple[int, int] | None = None  # (h, w); None = as stored
+    crop: tuple[int, int] | None = None  # (h, w); None = no crop
+
+
+@dataclass(frozen=True)
 class EncoderConfig:
+    # `resnet18`: ResNet-18-shaped trunk, total stride 32 (models/resnet.py); `conv`: a shallow keypoint trunk at
+    # nearly the input's resolution (models/conv_keypoints.py), the one that learns on CPU cores.
+    trunk: Literal["resnet18", "conv"] = "resnet18"
     width: int = 64  # ResNet-18 base width (64 = the real ResNet-18)
     stages: int = 4
+    conv_channels: tuple[int, ...] = (16, 32, 32)  # `conv` trunk: channels per layer (5x5, then 3x3 kernels)
+    conv_strides: tuple[int, ...] = (2, 1, 1)  # `conv` trunk: stride per layer
     num_keypoints: int = 32
     feature_dim: int = 64  # per camera and frame
     resize: tuple[int, int] | None = None  # (h, w) the policy images are resized to first; None = as stored
     crop: tuple[int, int] | None = (84, 84)  # (h, w) random crop in training, centre crop at inference; None = none
+    cameras: dict[str, CameraEncoderConfig] = field(default_factory=dict)  # per camera: its own resize and crop
+    # Random shift in training (DrQ): frames padded by this many pixels before the random crop (of the whole
+    # frame's size when `crop` is None: a shift of up to this many pixels); inference takes the centre crop of the
+    # unpadded frame. 0 = off.
+    shift_px: int = 0
     # Hidden widths of an MLP (Linear-LayerNorm-Mish per layer) that maps the assembled conditioning vector (camera
     # features, low-dim, states) to the FiLM input; () = the vector enters FiLM raw, as in Diffusion Policy.
     cond_hidden: tuple[int, ...] = ()
@@ -109,6 +130,12 @@ class EncoderConfig:
     def validate(self) -> None:
         if self.width < 1 or not 1 <= self.stages <= 4:
             raise ConfigError("width", f"width must be >= 1 and stages 1..4, got {self.width}, {self.stages}")
+        if self.shift_px < 0:
+            raise ConfigError("shift_px", f"must be >= 0, got {self.shift_px}")
+        if (not self.conv_channels or len(self.conv_channels) != len(self.conv_strides)
+                or min(self.conv_channels) < 1 or min(self.conv_strides) < 1):
+            raise ConfigError("conv_channels", f"conv_channels {list(self.conv_channels)} and conv_strides "
+                              f"{list(self.conv_strides)} must pair up, each >= 1")
         if any(h < 1 for h in self.cond_hidden):
             raise ConfigError("cond_hidden", f"every width must be >= 1, got {list(self.cond_hidden)}")
 
@@ -171,8 +198,8 @@ def preset(name: str, method: str = "temporal") -> PolicyConfig:
             network="film_mlp",
             unet=UNetConfig(down_dims=(32, 64, 128), kernel_size=5, time_embed_dim=64),
             film_mlp=FiLMMLPConfig(width=512, blocks=3, time_embed_dim=64, dropout=0.1),
-            encoder=EncoderConfig(width=16, stages=4, num_keypoints=32, feature_dim=64, resize=(48, 48), crop=(44, 44),
-                                  cond_hidden=(256, 256)),
+            encoder=EncoderConfig(trunk="conv", conv_channels=(16, 32, 32), conv_strides=(2, 2, 1), num_keypoints=32,
+                                  feature_dim=64, resize=None, crop=None, shift_px=4, cond_hidden=(256, 256)),
         )
     if name == "paper":
         return PolicyConfig(

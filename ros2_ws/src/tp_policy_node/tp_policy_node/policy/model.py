@@ -19,7 +19,7 @@ from tp_policy_node.models.film_mlp import FiLMMLP
 from tp_policy_node.models.obs_encoder import ObservationEncoder
 from tp_policy_node.models.unet1d import ConditionalUnet1D
 from tp_policy_node.policy.config import PolicyConfig
-from tp_policy_node.policy.processing import encoder_image_size
+from tp_policy_node.policy.processing import encoder_crop_size, encoder_image_size
 
 
 def build_method(config: PolicyConfig, layout: DataLayout) -> GenerativeMethod:
@@ -51,7 +51,7 @@ class PolicyModel(nn.Module):
         self.encoder = ObservationEncoder(
             cameras=[c.name for c in layout.cameras],
             image_hw=encoder_image_size(layout, enc),
-            crop_hw=enc.crop,
+            crop_hw=encoder_crop_size(layout, enc),
             obs_window=w.obs_window,
             low_dim=layout.low_dim_dim,
             state_cond_dim=self.state_cond_steps * d,
@@ -60,6 +60,10 @@ class PolicyModel(nn.Module):
             num_keypoints=enc.num_keypoints,
             feature_dim=enc.feature_dim,
             cond_hidden=enc.cond_hidden,
+            trunk=enc.trunk,
+            conv_channels=enc.conv_channels,
+            conv_strides=enc.conv_strides,
+            shift_px=enc.shift_px,
         )
         source_dim = d if self.method.uses_history_source else 0
         jumps = self.method.jumps

@@ -18,9 +18,35 @@ from tp_policy_node.data.observation import Observation
 from tp_policy_node.policy.config import EncoderConfig
 
 
+def _check_camera_names(layout: DataLayout, encoder: EncoderConfig) -> None:
+    unknown = sorted(set(encoder.cameras) - {c.name for c in layout.cameras})
+    if unknown:
+        raise ValueError(f"policy.encoder.cameras names {unknown}, which the policy's cameras "
+                         f"{[c.name for c in layout.cameras]} do not include")
+
+
 def encoder_image_size(layout: DataLayout, encoder: EncoderConfig) -> dict[str, tuple[int, int]]:
-    """The (h, w) each camera's frames have when they reach the encoder."""
-    return {c.name: tuple(encoder.resize) if encoder.resize else (c.height, c.width) for c in layout.cameras}
+    """The (h, w) each camera's frames have when they reach the encoder: the camera's own `resize`
+    (`encoder.cameras`), else the encoder's, else as stored."""
+    _check_camera_names(layout, encoder)
+    sizes = {}
+    for c in layout.cameras:
+        own = encoder.cameras.get(c.name)
+        resize = own.resize if own is not None and own.resize else encoder.resize
+        sizes[c.name] = tuple(resize) if resize else (c.height, c.width)
+    return sizes
+
+
+def encoder_crop_size(layout: DataLayout, encoder: EncoderConfig) -> dict[str, tuple[int, int] | None]:
+    """The (h, w) of each camera's random (training) / centre (inference) crop, or None for no crop: a camera
+    listed in `encoder.cameras` has its own (None there = no crop), the others the encoder's."""
+    _check_camera_names(layout, encoder)
+    crops = {}
+    for c in layout.cameras:
+        own = encoder.cameras.get(c.name)
+        crop = own.crop if own is not None else encoder.crop
+        crops[c.name] = tuple(crop) if crop else None
+    return crops
 
 
 def check_observation(obs: Observation, layout: DataLayout) -> None:
@@ -38,6 +64,10 @@ def check_observation(obs: Observation, layout: DataLayout) -> None:
         raise ValueError(
             f"{where}: low_dim has shape {ld}, the policy needs (To, L) = ({w.obs_window}, {layout.low_dim_dim})"
         )
+    extra = sorted(set(obs.images) - {cam.name for cam in layout.cameras})
+    if extra:
+        raise ValueError(f"{where}: cameras {extra} are not the policy's (it reads {[c.name for c in layout.cameras]}):"
+                         " a misspelled or another cell's camera")
     for cam in layout.cameras:
         if cam.name not in obs.images:
             raise ValueError(f"{where}: camera {cam.name!r} is missing (got {sorted(obs.images)})")

@@ -32,8 +32,11 @@ cameras:
     fps: 30.0
     width: 720
     height: 540
-    policy_width: 96
-    policy_height: 96
+    # The part of the front view the policy sees (x, y, width, height in native pixels), resized to the policy
+    # size: set it to where the lab's table is. This one is the simulated cell's, the same fraction of the frame.
+    policy_roi: [180, 135, 540, 360]
+    policy_width: 108
+    policy_height: 72
     intrinsics: {fx: 700.0, fy: 700.0, cx: 360.0, cy: 270.0}
     max_staleness_s: 0.1
   - name: wrist
@@ -42,8 +45,8 @@ cameras:
     fps: 30.0
     width: 720
     height: 540
-    policy_width: 96
-    policy_height: 96
+    policy_width: 64
+    policy_height: 48
     intrinsics: {fx: 500.0, fy: 500.0, cx: 360.0, cy: 270.0}
     max_staleness_s: 0.1
 

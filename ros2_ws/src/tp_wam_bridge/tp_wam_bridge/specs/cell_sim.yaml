@@ -39,8 +39,11 @@ cameras:
     fps: 30.0
     width: 320
     height: 240
-    policy_width: 96
-    policy_height: 96
+    # The table (mug, coaster, tree, the hand above them) at 0.45 px per native px: the mug ~7 px wide, where the
+    # whole frame at 96x96 made it 5 px and the old 48x48 encoder input 2-3 px.
+    policy_roi: [80, 60, 240, 160]
+    policy_width: 108
+    policy_height: 72
     intrinsics: {fx: 280.0, fy: 280.0, cx: 160.0, cy: 120.0}
     max_staleness_s: 0.1
   - name: wrist
@@ -49,8 +52,9 @@ cameras:
     fps: 30.0
     width: 320
     height: 240
-    policy_width: 96
-    policy_height: 96
+    # The wrist view is near: the handle and the mug stay large at a fifth of the native size, aspect kept.
+    policy_width: 64
+    policy_height: 48
     intrinsics: {fx: 220.0, fy: 220.0, cx: 160.0, cy: 120.0}
     max_staleness_s: 0.1
 
