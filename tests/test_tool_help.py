@@ -32,6 +32,7 @@ def option_help(text: str) -> dict[str, str]:
 @pytest.mark.parametrize("tool,flags", [
     ("bench_convert.py", ["--bags", "--duration", "--workers", "--memory-durations", "--image-compression", "--keep"]),
     ("bench_policy.py", ["--preset", "--reps", "--warmup", "--threads", "--quick", "--compile"]),
+    ("bench_train.py", ["--spec", "--batch", "--steps", "--threads"]),
     ("offline_eval.py", ["--nfe", "--sampler", "--noise-scale", "--seed", "--device", "--ckpt", "--data"]),
     ("convert_bags.py", ["--spec", "--on-gap", "--backward-stamps", "--hand-command-from"]),
     ("inspect_bag.py", ["--spec", "--on-gap", "--backward-stamps", "--hand-command-from", "--config"]),

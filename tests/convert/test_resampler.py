@@ -154,3 +154,29 @@ def test_resize_to_policy(sim_spec):
     assert out.shape == (72, 108, 3) and out.dtype == np.uint8 and np.all(out == 7)
     with pytest.raises(ValueError, match="uint8"):
         resize_to_policy(np.zeros((240, 320), np.float32), cam)
+
+
+def test_a_frozen_camera_is_not_ready_naming_its_topic_and_recovers_when_frames_change(sim_spec):
+    """A driver that republishes its last frame: the frames stay fresh by their stamps, but byte-identical at
+    every tick for longer than the spec's max_frozen_s is refused, as a stale camera is; new content clears it."""
+    cams = tuple(dataclasses.replace(c, max_frozen_s=0.5) if c.name == "front" else c for c in sim_spec.cameras)
+    spec = dataclasses.replace(sim_spec, cameras=cams)
+    r = Resampler(spec)
+    _feed(r, spec, T0, T0 + 2.0, cams=False)
+    for i in range(60):  # 30 Hz: the front frame never changes, the wrist one does
+        t = T0 + i / 30
+        r.push_image("front", t, np.full((240, 320, 3), 9, np.uint8))
+        r.push_image("wrist", t, np.full((240, 320, 3), i, np.uint8))
+    assert not isinstance(r.observation(T0 + 0.5), NotReady)
+    assert not isinstance(r.observation(T0 + 0.9), NotReady)  # 0.4 s the same: within the tolerance
+    frozen = r.observation(T0 + 1.5)
+    assert isinstance(frozen, NotReady) and frozen.input == "camera front"
+    assert frozen.topic == spec.camera("front").topic and "frozen: the same frame" in frozen.reason
+    _feed(r, spec, T0 + 2.0, T0 + 2.5, cams=False)
+    for i in range(60, 75):
+        t = T0 + i / 30
+        r.push_image("front", t, np.full((240, 320, 3), i, np.uint8))
+        r.push_image("wrist", t, np.full((240, 320, 3), i, np.uint8))
+    assert not isinstance(r.observation(T0 + 2.4), NotReady)
+    # the simulated cell's spec does not check (a still scene renders identically)
+    assert sim_spec.camera("front").max_frozen_s is None

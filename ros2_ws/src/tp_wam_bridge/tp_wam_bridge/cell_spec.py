@@ -96,6 +96,10 @@ class CameraSpec:
     # frame. A region of interest keeps the pixels of a far scene (the table in the front view) that a resize of
     # the whole frame would average away.
     policy_roi: tuple[int, int, int, int] | None = None
+    # A camera whose frames stay byte-identical at the policy's ticks for longer than this is frozen (a hung
+    # driver republishing its last frame): no observation, the reason names the topic. None = not checked: a
+    # simulated camera renders a still scene identically, a real sensor's noise changes every frame.
+    max_frozen_s: float | None = None
 
     @property
     def obs_key(self) -> str:
@@ -115,6 +119,8 @@ class CameraSpec:
         for key in ("width", "height", "policy_width", "policy_height"):
             _check_positive(getattr(self, key), key)
         _check_positive(self.max_staleness_s, "max_staleness_s")
+        if self.max_frozen_s is not None:
+            _check_positive(self.max_frozen_s, "max_frozen_s")
         if self.policy_roi is not None:
             if len(self.policy_roi) != 4:
                 raise ConfigError("policy_roi", f"must be [x, y, width, height], got {list(self.policy_roi)}")

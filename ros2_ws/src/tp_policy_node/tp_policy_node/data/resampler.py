@@ -4,8 +4,9 @@ Inputs (the cell spec says which ones the state and the conditioning need):
 - follower / leader joint states (500 Hz): linearly interpolated at each tick, or taken as-of
   (`resample.joints`); `resample.max_joint_gap_s` is the longest stretch without a sample that may be bridged;
 - hand joint states and applied hand commands: as-of, at most `resample.max_hand_staleness_s` old;
-- camera frames: as-of, at most the camera's `max_staleness_s` old, resized to its policy size by
-  `resize_to_policy` (the one resize of the project).
+- camera frames: as-of, at most the camera's `max_staleness_s` old, cut to its region of interest and resized to
+  its policy size by `resize_to_policy` (the one resize of the project); byte-identical at every tick for longer
+  than its `max_frozen_s` (when the spec sets it) is a frozen camera, not ready.
 Stamps are header stamps, or receive times (`resample.stamps: receive`).
 
 The grid is absolute: tick k lies at k / policy_rate_hz on the stamp clock, so the policy node, the converter and
@@ -29,6 +30,7 @@ Both modes keep bounded buffers: memory does not grow with the length of a recor
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -303,6 +305,10 @@ class _CameraInput(_Input):
         self.camera = camera
         self.name, self.topic = f"camera {camera.name}", camera.topic
         self.frames = _FrameSeries()
+        # frozen check: the digest of the last tick's frame, since when it has not changed, and that tick
+        self._digest: bytes | None = None
+        self._same_since: float | None = None
+        self._last_tick: float | None = None
 
     def newest(self) -> float | None:
         return self.frames.newest
@@ -322,7 +328,26 @@ class _CameraInput(_Input):
         tol = self.camera.max_staleness_s
         if age > tol:
             return _Miss(f"stale: newest frame {age:.3f} s old (tolerance {tol:.3f} s)", age)
+        frozen_s = self.frozen_for(t, frame)
+        if frozen_s is not None:
+            return _Miss(f"frozen: the same frame at every tick for {frozen_s:.2f} s (tolerance "
+                         f"{self.camera.max_frozen_s:.2f} s)", age)
         return frame
+
+    def frozen_for(self, t: float, frame: _Frame) -> float | None:
+        """How long the frames at the ticks up to `t` have been byte-identical, when longer than the camera's
+        `max_frozen_s` (else None; always None when the spec does not check)."""
+        limit = self.camera.max_frozen_s
+        if limit is None:
+            return None
+        if self._last_tick is not None and t <= self._last_tick:
+            return None  # a tick asked again (or an older one): judged when it came first
+        digest = hashlib.blake2b(frame.policy_rgb(self.camera).tobytes(), digest_size=16).digest()
+        if digest != self._digest:
+            self._digest, self._same_since = digest, t
+        self._last_tick = t
+        still_s = t - self._same_since
+        return still_s if still_s > limit else None
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ cameras:
     policy_height: 72
     intrinsics: {fx: 700.0, fy: 700.0, cx: 360.0, cy: 270.0}
     max_staleness_s: 0.1
+    max_frozen_s: 1.0  # a sensor's noise changes every real frame: 1 s of identical frames is a hung driver
   - name: wrist
     topic: /cameras/wrist/image_raw
     transport: raw
@@ -49,6 +50,7 @@ cameras:
     policy_height: 48
     intrinsics: {fx: 500.0, fy: 500.0, cx: 360.0, cy: 270.0}
     max_staleness_s: 0.1
+    max_frozen_s: 1.0
 
 state:
   - {key: follower_joint_pos, source: follower, field: position}
