@@ -136,3 +136,18 @@ def test_mismatch_names_the_difference(sim_spec, sim_spec_dict):
     other = from_dict(CellSpec, sim_spec_dict)
     problems = sim_spec.mismatch(other)
     assert any("state columns" in p for p in problems)
+
+
+def test_the_jpeg_camera_spec_of_the_camera_jobs_is_cell_sim_but_for_the_transport():
+    """docs/results/cameras/cell_sim_jpeg.yaml (the camera main jobs record JPEG bags) is a copy of cell_sim: it
+    may differ in the cameras' transport and topic only, so a checkpoint trained on it runs on cell_sim."""
+    import dataclasses
+    from pathlib import Path
+
+    jpeg = load_cell_spec(Path(__file__).resolve().parents[1] / "docs/results/cameras/cell_sim_jpeg.yaml")
+    sim = load_cell_spec("cell_sim")
+    assert [c.transport for c in jpeg.cameras] == ["compressed", "compressed"]
+    assert [c.topic for c in jpeg.cameras] == [f"{c.topic}/compressed" for c in sim.cameras]
+    raw = dataclasses.replace(jpeg, cameras=tuple(dataclasses.replace(c, transport="raw", topic=s.topic)
+                                                  for c, s in zip(jpeg.cameras, sim.cameras)))
+    assert raw == sim and sim.mismatch(jpeg) == []
