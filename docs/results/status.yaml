@@ -39,10 +39,10 @@ rows:
      note: "hung; grasped 41/60; 2 seeds x 30; world-frame scene state, plain demos (the same at 12000 steps)",
      date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
      reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_s0.yaml` (s1)"}
-  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 2, episodes: 30,
-     note: "does not work yet (cameras-only, what the real cell has): grasped and carried 30/30, set down 5-8 cm off the coaster; keypoint encoder, front region 108x72",
-     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
-     reproduce: "`tools/demo.py --config docs/results/cameras/place_cam.yaml`"}
+  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 4, episodes: 30,
+     note: "does not work yet (cameras-only, what the real cell has): grasped and carried 30/30, over the coaster 25/30; 100 demos: 2/30; keypoint encoder, front region 108x72",
+     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
+     reproduce: "`tools/demo.py --config docs/results/cameras/place_cam250.yaml`"}
   - {task: place, spec: cell_sim, method: TP, nfe: 10, path: over ROS, successes: null, episodes: null,
      note: "not measured: no camera policy works yet", date: "2026-12-24", machine: "-", budget: "-",
      reproduce: "`tools/ros_evaluate.py --ckpt <a camera checkpoint>`"}
