@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from tp_policy_node.models.resnet import SpatialSoftmax, group_norm
+from tp_policy_node.models.resnet import KeypointImageEncoder, group_norm
 
 
 class ConvKeypointTrunk(nn.Module):
@@ -42,19 +42,9 @@ class ConvKeypointTrunk(nn.Module):
         return self.layers(x)
 
 
-class ConvKeypointEncoder(nn.Module):
-    """One camera: uint8-range image (already cropped, float in [0, 1]) -> feature vector of `out_dim`."""
+class ConvKeypointEncoder(KeypointImageEncoder):
+    """The shallow trunk with the keypoint head (resnet.py's KeypointImageEncoder)."""
 
     def __init__(self, channels: Sequence[int] = (16, 32, 32), strides: Sequence[int] = (2, 1, 1),
                  num_keypoints: int = 32, out_dim: int = 64):
-        super().__init__()
-        self.trunk = ConvKeypointTrunk(channels, strides)
-        self.pool = SpatialSoftmax(self.trunk.out_channels, num_keypoints)
-        self.proj = nn.Linear(2 * num_keypoints, out_dim)
-        self.out_dim = out_dim
-        self.trunk.to(memory_format=torch.channels_last)
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """image: (B, 3, h, w) float in [0, 1] -> (B, out_dim)."""
-        x = ((image - 0.5) / 0.5).contiguous(memory_format=torch.channels_last)
-        return self.proj(self.pool(self.trunk(x)))
+        super().__init__(ConvKeypointTrunk(channels, strides), num_keypoints, out_dim)

@@ -84,12 +84,13 @@ class SpatialSoftmax(nn.Module):
         return torch.stack([ex, ey], dim=-1).reshape(b, 2 * self.num_keypoints)
 
 
-class ResNetImageEncoder(nn.Module):
-    """One camera: uint8-range image (already cropped, float) -> feature vector of `out_dim`."""
+class KeypointImageEncoder(nn.Module):
+    """One camera: a convolutional trunk, a spatial softmax over its map and a linear projection; uint8-range image
+    (already cropped, float) -> feature vector of `out_dim`. The trunks: ResNet18Trunk here, conv_keypoints.py's."""
 
-    def __init__(self, width: int = 64, stages: int = 4, num_keypoints: int = 32, out_dim: int = 64):
+    def __init__(self, trunk: nn.Module, num_keypoints: int = 32, out_dim: int = 64):
         super().__init__()
-        self.trunk = ResNet18Trunk(width, stages)
+        self.trunk = trunk
         self.pool = SpatialSoftmax(self.trunk.out_channels, num_keypoints)
         self.proj = nn.Linear(2 * num_keypoints, out_dim)
         self.out_dim = out_dim
@@ -100,3 +101,10 @@ class ResNetImageEncoder(nn.Module):
         """image: (B, 3, h, w) float in [0, 1] -> (B, out_dim)."""
         x = ((image - 0.5) / 0.5).contiguous(memory_format=torch.channels_last)
         return self.proj(self.pool(self.trunk(x)))
+
+
+class ResNetImageEncoder(KeypointImageEncoder):
+    """The ResNet-18 trunk (GroupNorm) with the keypoint head."""
+
+    def __init__(self, width: int = 64, stages: int = 4, num_keypoints: int = 32, out_dim: int = 64):
+        super().__init__(ResNet18Trunk(width, stages), num_keypoints, out_dim)
