@@ -163,7 +163,7 @@ def run_one(index: int, seed: int, replay: str, settings: LaunchSettings, spec, 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        import rclpy
+        from tp_policy_node.nodes.ros_evaluator_node import ros_context
     except ImportError:
         print("ros_evaluate.py: rclpy is not importable: source a ROS 2 Jazzy and this workspace first "
               "(docs/ros_bringup.md)", file=sys.stderr)
@@ -186,18 +186,14 @@ def main(argv=None) -> int:
     domain = args.domain_id if args.domain_id is not None else default_domain_id()
     env = ros_environment(domain)
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-    context = rclpy.Context()
-    rclpy.init(context=context)
     results, wall0 = [], time.perf_counter()
-    try:
+    with ros_context() as context:
         for i, (seed, replay) in enumerate(episodes):
             ep, wall_s, cpu_s = run_one(i, seed, replay, settings, spec, config, env, log_dir, context)
             r = ep.result(wall_s, cpu_s)
             results.append(r)
             print(f"[{i + 1}/{len(episodes)}] seed {seed}: {'SUCCESS' if r.success else 'fail   '} phase {r.phase:12s} "
                   f"{r.duration_s:5.1f} s sim, {r.chunks} chunks, {wall_s:5.1f} s wall, {r.end_reason}", flush=True)
-    finally:
-        rclpy.try_shutdown(context=context)
     sim_config = with_task(load_sim_config(args.sim_config) if args.sim_config else SimCellConfig(),
                            settings.task or None)
     report = episodes_report(record, config, sim_config, bridge_config, nfe=args.nfe, sampler=None,

@@ -10,6 +10,8 @@ lives), and calls /tp/set_mode. Topics come from the cell spec.
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -29,6 +31,17 @@ from tp_wam_bridge.msgs.convert import (
 )
 from tp_wam_bridge.nodes.ros_factory import RclpyFactory
 from tp_wam_bridge.nodes.ros_qos import reliable, transient_local
+
+
+@contextmanager
+def ros_context() -> Iterator[object]:
+    """An rclpy context of the evaluation's own (its listeners' nodes live in it), shut down on exit."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 class EpisodeListener:
