@@ -84,8 +84,10 @@ def waiter(wait_until):
     return lambda predicate, timeout_s=10.0, period_s=0.02: wait_until(predicate, timeout_s, period_s)
 
 
-def write_tiny_checkpoint(path, spec, seed: int = 0):
-    """A real checkpoint (safetensors + JSON) of an untrained small Temporal Policy for `spec`."""
+def write_tiny_checkpoint(path, spec, seed: int = 0, trunk: str = "resnet18"):
+    """A real checkpoint (safetensors + JSON) of an untrained small Temporal Policy for `spec`; `trunk="conv"`: the
+    cpu preset's camera encoder (shallow keypoint trunk on the spec's policy images as stored, no resize or crop),
+    the one the cameras-only main job trains."""
     import dataclasses
 
     import numpy as np
@@ -102,7 +104,10 @@ def write_tiny_checkpoint(path, spec, seed: int = 0):
         preset("cpu"),
         network="unet",
         unet=UNetConfig(down_dims=(16, 32), kernel_size=5, n_groups=8, time_embed_dim=16),
-        encoder=EncoderConfig(width=8, stages=2, num_keypoints=8, feature_dim=16, resize=(32, 32), crop=(28, 28)),
+        encoder=(EncoderConfig(width=8, stages=2, num_keypoints=8, feature_dim=16, resize=(32, 32), crop=(28, 28))
+                 if trunk == "resnet18" else
+                 EncoderConfig(trunk="conv", conv_channels=(8, 8), conv_strides=(2, 1), num_keypoints=8,
+                               feature_dim=16, resize=None, crop=None, shift_px=2)),
     )
     layout = DataLayout.from_spec(spec)
     model = PolicyModel(cfg, layout)

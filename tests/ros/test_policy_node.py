@@ -154,6 +154,99 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
     assert waiter(lambda: len(chunks) > n_before, 5.0)
 
 
+@pytest.fixture(scope="module")
+def recorded_jpeg(tmp_path_factory, tiny_checkpoint):
+    """The cameras-only main job's cell (cell_sim with both cameras as JPEG on `.../compressed`) and a checkpoint
+    with the cpu preset's keypoint encoder on its policy images (front region 108x72, wrist 64x48)."""
+    from pathlib import Path
+
+    from tp_policy_node.data.synthetic_bags import SyntheticBagOptions, write_synthetic_bag
+    from tp_wam_bridge.cell_spec import load_cell_spec
+
+    spec = load_cell_spec(Path(__file__).resolve().parents[2] / "docs/results/cameras/cell_sim_jpeg.yaml")
+    assert {c.transport for c in spec.cameras} == {"compressed"}
+    root = tmp_path_factory.mktemp("policy_node_jpeg")
+    bag = write_synthetic_bag(root / "demo", spec, SyntheticBagOptions(duration_s=2.5, t0_s=T0))
+    return spec, bag, tiny_checkpoint(root / "ckpt", spec, trunk="conv"), root
+
+
+def test_camera_checkpoint_on_compressed_topics_sees_what_the_converter_wrote(recorded_jpeg, ros_context, spinner,
+                                                                             waiter, bag_player):
+    """A keypoint-encoder checkpoint of the JPEG cell over ROS: the node decodes the recorded CompressedImage
+    topics (native 320x240, cut to the front camera's region, resized) and publishes a chunk per tick; its
+    observation at each tick is, bit for bit, the training window the converter wrote for that tick
+    (tools/convert_bags.py's library on the same bag: state history, hand joints, both cameras' frames), and the
+    chunk is the network on it."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    from tp_policy_node.data.converter import convert_bags
+    from tp_policy_node.data.dataset_file import DatasetFile
+    from tp_policy_node.data.windows import observation_at
+    from tp_policy_node.policy.policy import Policy
+    from tp_policy_node.serve.inputs import input_routes
+    from tp_policy_node.serve.params import topic_defaults
+
+    spec, bag, ckpt, root = recorded_jpeg
+    out = root / "converted.hdf5"
+    summary = convert_bags([bag], spec, out, progress=False)
+    assert summary["totals"]["demos"] == 1, summary["bags"][0]
+    with DatasetFile(out) as ds:
+        demo = ds.load_demo(ds.demo_names[0])
+    row_of = {round(float(t), 6): i for i, t in enumerate(demo.timestamps_s)}
+
+    probe, chunks, lock, player = _chunk_probe("probe_jpeg", bag, ros_context, spinner, bag_player)
+    node = spinner.add(make_policy_node(ros_context, ckpt, replan="tick"))  # the checkpoint's own spec
+    seen, tick = {}, node._tick
+
+    def recording_tick():
+        tick()
+        t = node.ticker.last_observation_s
+        if t is not None and t not in seen:
+            with node.inputs.lock:
+                seen[t] = node.inputs.resampler.observation(t)
+
+    node._tick = recording_tick
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    routes = input_routes(topic_defaults(spec))
+    assert {c.topic for c in spec.cameras} <= set(routes), routes
+    for topic in [*routes, "/clock"]:
+        assert waiter(lambda topic=topic: probe.count_subscribers(topic) > 0, 10.0), topic
+
+    def delivered():
+        return sum(node.inputs.received.values())
+
+    def settle(prev_s, clock_s):
+        def ticked():
+            with node.inputs.lock:
+                ready = node.inputs.resampler.ready_time_s()
+            return ready is None or node._trigger.last_ready_s == ready
+        assert waiter(ticked, 10.0)
+
+    sent = player.play_lockstep(delivered, set(routes), stop_s=T0 + 2.0, settle=settle)
+    assert waiter(lambda: bool(chunks) and chunks[-1].stamp_s >= T0 + 1.8, 10.0)
+    with lock:
+        live = list(chunks)
+    assert sum(node.inputs.refused.values()) == 0 and delivered() == sent
+    assert len(live) >= 15 and all(c.positions.shape == (16, 9) for c in live)
+    policy = Policy.from_checkpoint(ckpt)
+    compared = 0
+    for c in live:
+        i = row_of.get(round(c.stamp_s, 6))
+        if i is None:
+            continue  # a tick the converter has no row for (before its first complete window)
+        got, want = seen[c.stamp_s], observation_at(demo, i, spec)
+        np.testing.assert_array_equal(got.state_history.astype(np.float32), want.state_history.astype(np.float32))
+        np.testing.assert_array_equal(got.low_dim.astype(np.float32), want.low_dim.astype(np.float32))
+        for cam in spec.conditioning.cameras:
+            assert got.images[cam].shape[1:3] == (spec.camera(cam).policy_height, spec.camera(cam).policy_width)
+            np.testing.assert_array_equal(got.images[cam], want.images[cam])
+        if compared % 5 == 0:
+            np.testing.assert_allclose(c.positions, policy.act(got, nfe=2, sampler="ode").positions, rtol=0, atol=2e-6)
+        compared += 1
+    assert compared >= 15, (compared, [c.stamp_s - T0 for c in live], demo.timestamps_s[:3] - T0)
+
+
 def test_no_rclpy_internal_attribute_is_overwritten(recorded, ckpt, ros_context, spinner):
     """Every adapter's own attributes stay clear of what rclpy's Node / LifecycleNode keep (rclpy 7.1.x:
     _subscriptions, _timers, _publishers, _clock, ...); overwriting one loses entities (e.g. the /clock
