@@ -110,6 +110,31 @@ def test_the_random_shift_moves_training_frames_and_leaves_inference_frames_whol
     assert torch.equal(cropped.prepare_frames("front", frames, torch.tensor([[4, 6]])), centre)
 
 
+def test_camera_dropout_zeroes_whole_views_in_training_only():
+    enc = ObservationEncoder(["front", "wrist"], {"front": (12, 16), "wrist": (8, 8)}, None, obs_window=2, low_dim=3,
+                             trunk="conv", conv_channels=(4,), conv_strides=(1,), num_keypoints=2, feature_dim=4,
+                             camera_dropout=0.5)
+    b = 400
+    feats = {"front": torch.ones(b, 2, 4), "wrist": torch.full((b, 2, 4), 2.0)}
+    low = torch.full((b, 2, 3), 3.0)
+    enc.train()
+    torch.manual_seed(0)
+    cond = enc.assemble(feats, low, None).reshape(b, 2, 11)
+    front, wrist = cond[..., :4], cond[..., 4:8]
+    for view, value in ((front, 1.0), (wrist, 2.0)):
+        zeroed = (view == 0).all(dim=(1, 2))
+        kept = (view == value).all(dim=(1, 2))
+        assert bool((zeroed | kept).all())  # a view is dropped whole (both frames, every feature) or kept as is
+        assert 0.4 < float(zeroed.float().mean()) < 0.6
+    assert not torch.equal((front == 0).all(dim=(1, 2)), (wrist == 0).all(dim=(1, 2)))  # independently per camera
+    assert bool((cond[..., 8:] == 3.0).all())  # the low-dim features are never dropped
+    enc.eval()
+    assert torch.equal(enc.assemble(feats, low, None).reshape(b, 2, 11)[..., :8],
+                       torch.cat([feats["front"], feats["wrist"]], dim=-1))
+    with pytest.raises(ConfigError, match="camera_dropout"):
+        EncoderConfig(camera_dropout=1.0).validate()
+
+
 def test_an_observation_with_a_camera_the_policy_does_not_read_is_refused(sim_spec):
     layout = DataLayout.from_spec(sim_spec)
     w = layout.windows

@@ -40,6 +40,7 @@ class ObservationEncoder(nn.Module):
         conv_channels: Sequence[int] = (16, 32, 32),
         conv_strides: Sequence[int] = (2, 1, 1),
         shift_px: int = 0,
+        camera_dropout: float = 0.0,
     ):
         super().__init__()
         self.cameras = tuple(cameras)
@@ -51,6 +52,7 @@ class ObservationEncoder(nn.Module):
             if ch > h or cw > w:
                 raise ValueError(f"encoder crop {ch}x{cw} is larger than camera {cam!r}'s input images {h}x{w}")
         self.shift_px = int(shift_px)
+        self.camera_dropout = float(camera_dropout)
         self.obs_window = obs_window
         self.low_dim = low_dim
         self.state_cond_dim = state_cond_dim
@@ -115,13 +117,21 @@ class ObservationEncoder(nn.Module):
             feats[cam] = self.image_encoders[cam](x).reshape(frames.shape[0], frames.shape[1], -1)
         return feats
 
+    def _dropped(self, features: torch.Tensor) -> torch.Tensor:
+        """Modality dropout (training only): a sample's features of this camera (B, To, F), all its frames, are
+        zeroed with probability `camera_dropout`; not rescaled: zero means "this view is missing"."""
+        if not (self.training and self.camera_dropout > 0):
+            return features
+        keep = torch.rand(features.shape[0], 1, 1, device=features.device) >= self.camera_dropout
+        return features * keep.to(features.dtype)
+
     def assemble(
         self, features: dict[str, torch.Tensor], low_dim: torch.Tensor | None, state_cond: torch.Tensor | None
     ) -> torch.Tensor | None:
         """The conditioning vector from per-frame camera features, the low-dim window and the newest states."""
         if self.out_dim == 0:
             return None
-        parts = [features[cam] for cam in self.cameras]
+        parts = [self._dropped(features[cam]) for cam in self.cameras]
         if self.low_dim:
             parts.append(low_dim)
         cond = []

@@ -123,6 +123,10 @@ class EncoderConfig:
     # frame's size when `crop` is None: a shift of up to this many pixels); inference takes the centre crop of the
     # unpadded frame. 0 = off.
     shift_px: int = 0
+    # Modality dropout in training: each sample's features of a camera (all frames of its window) are zeroed with
+    # this probability, independently per camera, so the policy cannot lean on one view for what the joints and
+    # the hand already say (e.g. when to let go). Inference always sees every camera. 0 = off.
+    camera_dropout: float = 0.0
     # Hidden widths of an MLP (Linear-LayerNorm-Mish per layer) that maps the assembled conditioning vector (camera
     # features, low-dim, states) to the FiLM input; () = the vector enters FiLM raw, as in Diffusion Policy.
     cond_hidden: tuple[int, ...] = ()
@@ -132,6 +136,8 @@ class EncoderConfig:
             raise ConfigError("width", f"width must be >= 1 and stages 1..4, got {self.width}, {self.stages}")
         if self.shift_px < 0:
             raise ConfigError("shift_px", f"must be >= 0, got {self.shift_px}")
+        if not 0.0 <= self.camera_dropout < 1.0:
+            raise ConfigError("camera_dropout", f"must be in [0, 1), got {self.camera_dropout}")
         if (not self.conv_channels or len(self.conv_channels) != len(self.conv_strides)
                 or min(self.conv_channels) < 1 or min(self.conv_strides) < 1):
             raise ConfigError("conv_channels", f"conv_channels {list(self.conv_channels)} and conv_strides "

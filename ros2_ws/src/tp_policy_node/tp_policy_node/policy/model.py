@@ -64,6 +64,7 @@ class PolicyModel(nn.Module):
             conv_channels=enc.conv_channels,
             conv_strides=enc.conv_strides,
             shift_px=enc.shift_px,
+            camera_dropout=enc.camera_dropout,
         )
         source_dim = d if self.method.uses_history_source else 0
         jumps = self.method.jumps
