@@ -8,7 +8,8 @@ Each episode is the evaluation's own (tools/evaluate.py: the same cell, bridge, 
 takes its EvalConfig YAML, e.g. a main job's eval/<run>.eval_config.yaml). Printed per episode: its outcome, then
 one line per --every-s of simulated time: the time, the traced values (metres shown as cm), the task phase and the
 fingers' angle. The names are those of tp_wam_bridge.sim.scene_state.SCENE_STATE_NAMES (default: the handle's
-hole in the peg's frame, hang). Exit status: 0 traced, 2 bad arguments or a checkpoint that does not fit the cell.
+hole in the peg's frame, hang). With --chunks, also every chunk's rows of the named state columns (the spec's
+`state_names`, e.g. bhand_grasp_vel: whether the policy commits to letting go). Exit status: 0 traced, 2 bad arguments or a checkpoint that does not fit the cell.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ def main(argv=None) -> int:
     p.add_argument("--values", nargs="+", default=list(DEFAULT_VALUES),
                    help=f"scene value names to trace (default: {' '.join(DEFAULT_VALUES)})")
     p.add_argument("--every-s", type=float, default=0.2, help="simulated seconds between lines (default 0.2)")
+    p.add_argument("--chunks", nargs="+", default=[], metavar="COLUMN",
+                   help="state columns to print for every chunk (its observation time, then its rows)")
     p.add_argument("--task", choices=TASKS, help="task of the simulated cell (default: the sim config's)")
     p.add_argument("--spec", help="cell spec (default: the checkpoint's if it reads the scene, else cell_sim)")
     p.add_argument("--config", type=Path, help="EvalConfig YAML (default: the evaluation's defaults)")
@@ -51,7 +54,9 @@ def main(argv=None) -> int:
         policy = load_policy(args.ckpt, spec, backend=config.backend)
         names = tuple(args.values)
         for seed in args.seeds:
-            result, rows = trace_episode(policy, spec, seed, config, sim, bridge, names, args.every_s)
+            chunks = []
+            result, rows = trace_episode(policy, spec, seed, config, sim, bridge, names, args.every_s,
+                                         tuple(args.chunks), chunks)
             print(f"scene {seed}: {'success' if result.success else 'failed'}, phase {result.phase}, "
                   f"{result.end_reason}")
             print("   t [s]  " + "  ".join(f"{n:>16s}" for n in names) + "  phase     finger [rad]")
@@ -59,6 +64,9 @@ def main(argv=None) -> int:
                 cells = "  ".join(f"{100 * v:13.1f} cm" if _metres(n) else f"{v:16.3f}"
                                   for n, v in zip(names, r.values, strict=True))
                 print(f"  {r.t_s:6.2f}  {cells}  {r.phase:8s}  {r.finger_rad:.2f}")
+            for c in chunks:
+                for name, column in zip(args.chunks, c.values.T, strict=True):
+                    print(f"  chunk {c.stamp_s:6.2f}  {name}: " + " ".join(f"{v:.2f}" for v in column))
     except (ConfigError, CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

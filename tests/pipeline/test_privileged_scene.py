@@ -337,6 +337,15 @@ def test_scene_trace_of_a_closed_loop_episode(priv_ckpt, priv_spec, tool):
     assert all(r.values[2] == 0.0 for r in rows)  # no peg in the place scene
     assert len({float(r.values[1]) for r in rows}) > 1  # the hand moves against the mug
     assert {r.phase for r in rows} <= set(TASK_PHASES["place"])
+    chunks = []
+    again, _ = trace_episode(load_policy(priv_ckpt, priv_spec), priv_spec, 100_000, cfg, PLACE, load_bridge_config(),
+                             names, every_s=0.1, chunk_columns=("bhand_grasp_vel", "wam_j2"), chunks=chunks)
+    assert len(chunks) == again.chunks and all(c.values.shape == (priv_spec.windows.horizon, 2) for c in chunks)
+    assert [c.stamp_s for c in chunks] == sorted(c.stamp_s for c in chunks)
+    assert len({float(c.values[-1, 1]) for c in chunks}) > 1  # the planned J2 moves from chunk to chunk
+    with pytest.raises(ValueError, match="wam_j9"):
+        trace_episode(load_policy(priv_ckpt, priv_spec), priv_spec, 100_000, cfg, PLACE, load_bridge_config(),
+                      names, chunk_columns=("wam_j9",), chunks=[])
     with pytest.raises(ValueError, match="nope"):
         trace_episode(load_policy(priv_ckpt, priv_spec), priv_spec, 100_000, cfg, PLACE, load_bridge_config(),
                       ("nope",))

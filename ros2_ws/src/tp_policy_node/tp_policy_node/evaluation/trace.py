@@ -22,6 +22,15 @@ from tp_wam_bridge.sim.scene_state import scene_columns, scene_state
 
 
 @dataclass(frozen=True)
+class ChunkTrace:
+    """One chunk the policy produced in the episode: its observation's time and the traced state columns over its
+    rows (un-normalized, as the bridge receives them), e.g. the hand's commanded velocity where it should let go."""
+
+    stamp_s: float
+    values: np.ndarray  # (H, len(columns))
+
+
+@dataclass(frozen=True)
 class TraceRow:
     t_s: float
     values: np.ndarray  # the traced names, in order
@@ -47,14 +56,25 @@ class _SceneTrace(RunObserver):
 
 def trace_episode(policy, spec: CellSpec, seed: int, config: EvalConfig, sim_config: SimCellConfig,
                   bridge_config: BridgeConfig, names: tuple[str, ...],
-                  every_s: float = 0.2) -> tuple[EpisodeResult, list[TraceRow]]:
+                  every_s: float = 0.2, chunk_columns: tuple[str, ...] = (),
+                  chunks: list[ChunkTrace] | None = None) -> tuple[EpisodeResult, list[TraceRow]]:
     """One closed-loop episode on scene `seed` and the values of `names` every `every_s` [s] of simulated time
-    (ValueError naming unknown names; the spec must have a `scene` stream, which paces the trace)."""
+    (ValueError naming unknown names; the spec must have a `scene` stream, which paces the trace). With
+    `chunk_columns` (names of the spec's state columns, `spec.state_names`), every chunk's rows of those columns
+    are appended to `chunks`."""
     if spec.scene is None:
         raise ValueError(f"cell spec {spec.name!r} has no scene stream to trace")
     if not every_s > 0:
         raise ValueError(f"every_s must be > 0, got {every_s}")
     scene_columns(names)  # unknown names fail before the episode runs
+    state_names = list(spec.state_names)
+    unknown = [c for c in chunk_columns if c not in state_names]
+    if unknown:
+        raise ValueError(f"chunk columns {unknown} are not state columns of spec {spec.name!r} ({state_names})")
+    if chunk_columns:
+        if chunks is None:
+            raise ValueError("chunk_columns given without a `chunks` list to append to")
+        policy = _ChunkTap(policy, [state_names.index(c) for c in chunk_columns], chunks)
     traces: list[_SceneTrace] = []
 
     def observers(cell, _bridge):
@@ -63,3 +83,18 @@ def trace_episode(policy, spec: CellSpec, seed: int, config: EvalConfig, sim_con
 
     result = run_episode(policy, spec, 0, seed, config, sim_config, bridge_config, extra_observers=observers)
     return result, traces[0].rows
+
+
+class _ChunkTap:
+    """The policy with every act() output's traced columns kept (everything else passes through)."""
+
+    def __init__(self, policy, columns: list[int], chunks: list[ChunkTrace]):
+        self._policy, self._columns, self._chunks = policy, columns, chunks
+
+    def act(self, obs, *args, **kwargs):
+        out = self._policy.act(obs, *args, **kwargs)
+        self._chunks.append(ChunkTrace(float(out.stamp_s), np.asarray(out.positions)[:, self._columns].copy()))
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self._policy, name)
