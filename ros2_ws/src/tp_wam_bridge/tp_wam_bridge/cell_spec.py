@@ -29,9 +29,16 @@ from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dic
 #   hand_command_applied: tp_msgs/HandCommand as applied by the bridge (field velocity = [spread, grasp])
 #   scene: the simulated cell's true scene state (privileged: object poses no real cell measures), a
 #          sensor_msgs/JointState whose `position` holds the values of SCENE_STATE_NAMES
-Source = Literal["follower", "leader", "hand", "hand_command_applied", "scene"]
+#   follower_tool: the follower's tool frame computed from its joint encoders by forward kinematics
+#          (tp_wam_bridge.model.wam.tool_pose_features; field position = TOOL_POSE_COLUMNS; conditioning only):
+#          what the real cell knows from its encoders and kinematics, as Robomimic's eef_pos / eef_quat
+Source = Literal["follower", "leader", "hand", "hand_command_applied", "scene", "follower_tool"]
 # Columns of tp_msgs/HandCommand in the state vector [rad/s].
 HAND_COMMAND_COLUMNS = ("bhand_spread_vel", "bhand_grasp_vel")
+# Columns of the follower's tool pose: position [m] in the base frame, then the tool frame's x and z axes (a
+# continuous 6D rotation, Zhou et al. 2019).
+TOOL_POSE_COLUMNS = ("tool_x", "tool_y", "tool_z", "tool_xaxis_x", "tool_xaxis_y", "tool_xaxis_z",
+                     "tool_zaxis_x", "tool_zaxis_y", "tool_zaxis_z")
 
 
 @dataclass(frozen=True)
@@ -264,6 +271,8 @@ class CellSpec:
             return self.hand.state.joints
         if source == "hand_command_applied":
             return HAND_COMMAND_COLUMNS
+        if source == "follower_tool":
+            return TOOL_POSE_COLUMNS
         if source == "scene":
             if self.scene is None:
                 raise KeyError(f"cell spec {self.name!r} has no `scene` stream (the simulator's privileged scene "
@@ -316,6 +325,9 @@ class CellSpec:
                     raise ConfigError(f"{group}[{i}].field", "the scene state only has field 'position'")
                 if f.source == "hand_command_applied" and f.field != "velocity":
                     raise ConfigError(f"{group}[{i}].field", "hand_command_applied only has field 'velocity'")
+                if f.source == "follower_tool" and (group == "state" or f.field != "position"):
+                    raise ConfigError(f"{group}[{i}]", "follower_tool (the tool pose from the follower's encoders) "
+                                      "is conditioning only (conditioning.low_dim) and has field 'position' only")
                 missing = [j for j in f.joints if j not in available]
                 if missing:
                     raise ConfigError(

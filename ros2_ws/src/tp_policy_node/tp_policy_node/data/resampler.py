@@ -41,11 +41,13 @@ import numpy as np
 
 from tp_policy_node.data.images import resize_frames
 from tp_policy_node.data.observation import Observation
-from tp_wam_bridge.cell_spec import CameraSpec, CellSpec
+from tp_wam_bridge.cell_spec import TOOL_POSE_COLUMNS, CameraSpec, CellSpec
+from tp_wam_bridge.model.wam import tool_pose_features
 from tp_wam_bridge.msgs.convert import HandCommandData, JointSample
 
 JOINT_SOURCES = ("follower", "leader", "hand", "scene")  # "scene": the sim's privileged true scene state
 HAND_COMMAND = "hand_command_applied"
+TOOL = "follower_tool"
 _FIELDS = ("position", "velocity", "effort")
 # A tick within this fraction of a period of a time counts as that time's tick (float stamps at epoch).
 _TICK_SNAP = 1e-4
@@ -352,10 +354,16 @@ class _CameraInput(_Input):
 
 @dataclass(frozen=True)
 class _FieldRead:
-    """Where one state / low-dim field comes from: an input and the columns of its value vector."""
+    """Where one state / low-dim field comes from: an input and the columns of its value vector (and, for a
+    derived field, the function of those columns it is)."""
 
     input: str
     columns: np.ndarray
+    derive: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def value(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        v = values[self.input][self.columns]
+        return v if self.derive is None else self.derive(v)
 
 
 # ----------------------------------------------------------------------------------------- the resampler
@@ -392,7 +400,8 @@ class Resampler:
         """One input per source the spec reads; its value vector holds every field read from it, field-major."""
         needed: dict[str, set[str]] = {}
         for f in tuple(self.spec.state) + tuple(self.spec.conditioning.low_dim):
-            needed.setdefault(f.source, set()).add(f.field)
+            src, fld = ("follower", "position") if f.source == TOOL else (f.source, f.field)
+            needed.setdefault(src, set()).add(fld)
         o = self.options
         for src, fields in needed.items():
             n = len(self.spec.source_joints(src))
@@ -413,6 +422,12 @@ class Resampler:
             self._inputs[src] = inp
 
     def _read(self, f) -> _FieldRead:
+        if f.source == TOOL:  # the tool pose: forward kinematics of the follower's resampled joint positions
+            joints = self.spec.follower.joints
+            base = self._source_fields["follower"].index("position") * len(joints)
+            keep = [TOOL_POSE_COLUMNS.index(c) for c in self.spec.field_columns(f)]
+            return _FieldRead("follower", np.arange(base, base + len(joints), dtype=np.intp),
+                              lambda q, keep=keep: tool_pose_features(q)[keep])
         all_cols = self.spec.source_joints(f.source)
         base = self._source_fields[f.source].index(f.field) * len(all_cols)
         cols = [base + all_cols.index(c) for c in self.spec.field_columns(f)]
@@ -602,8 +617,8 @@ class Resampler:
                 frames[inp.camera.name] = got
             else:
                 values[name] = got
-        state = np.concatenate([values[r.input][r.columns] for r in self._state_reads])
-        low = [values[r.input][r.columns] for r in self._low_reads]
+        state = np.concatenate([r.value(values) for r in self._state_reads])
+        low = [r.value(values) for r in self._low_reads]
         low_dim = np.concatenate(low) if low else np.zeros(0)
         t_prev = self.tick_time(tick - 1)
         brk = ""

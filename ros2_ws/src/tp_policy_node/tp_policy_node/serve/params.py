@@ -121,7 +121,9 @@ def topic_defaults(spec: CellSpec, sources: tuple[str, ...] | None = None) -> di
     state; the ones the state or the conditioning read) and 'camera.<name>' for each policy camera. `sources`
     restricts the joint inputs (the resampler's own list, when given).
     """
-    used = {f.source for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
+    # the tool pose is computed from the follower's joint states
+    used = {"follower" if f.source == "follower_tool" else f.source
+            for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
     if sources is not None:
         used &= set(sources)
     topics = {}

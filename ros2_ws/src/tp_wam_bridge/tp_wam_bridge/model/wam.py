@@ -16,6 +16,8 @@ give in DH frame i) relative to joint i.
 
 from __future__ import annotations
 
+import functools
+
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -293,6 +295,19 @@ def follower_model(with_hand: bool = True, joint_names: Sequence[str] = FOLLOWER
     _add_link_frame(model, parent, "tool", WAM_DH[6].placement())
     model.armature = np.array(WAM_ARMATURE)
     return ArmModel("follower", model, "tool", link_frames, WAM_TORQUE_LIMIT_NM, WAM_STOCK_KP, WAM_STOCK_KD)
+
+
+@functools.lru_cache(maxsize=1)
+def _tool_kinematics() -> ArmModel:
+    return follower_model(with_hand=True)
+
+
+def tool_pose_features(q_rad) -> np.ndarray:
+    """The follower's tool pose from its 7 joint positions [rad], as conditioning (cell_spec TOOL_POSE_COLUMNS):
+    position [m] in the base frame, then the tool frame's x and z axes (9,). One function for the converter and
+    the policy node (data/resampler.py), so training and deployment compute it alike."""
+    pos, rot = _tool_kinematics().fk(q_rad)
+    return np.concatenate([pos, rot[:, 0], rot[:, 2]])
 
 
 def leader_model(
