@@ -4,6 +4,7 @@
     python tools/offline_eval.py --ckpt runs/train/tp --data runs/data/sim.hdf5            # held-out demos
     python tools/offline_eval.py --ckpt ... --data ... --split all --nfe 1 --stride 2
     python tools/offline_eval.py --data runs/data/sim.hdf5                  # no checkpoint: static coupling only
+    python tools/offline_eval.py --ckpt ... --data ... --stride 20 --release 12   # does it commit to letting go?
 
 Metrics (method.md): static coupling cost E||x1 - x0||^2 against 2HD on the checkpoint's normalization;
 action error of the policy's chunks against the recorded targets (executed rows and whole chunk, per state
@@ -28,6 +29,7 @@ from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.sequence_dataset import WindowDataset
 from tp_policy_node.metrics.coupling import static_coupling_cost
 from tp_policy_node.metrics.offline import evaluate_offline
+from tp_policy_node.metrics.release import release_commitment
 from tp_policy_node.policy.policy import Policy
 
 
@@ -89,6 +91,9 @@ def main(argv=None) -> int:
     p.add_argument("--backend", default="eager", choices=["auto", "eager", "onnx", "int8"],
                    help="inference backend (default eager: the fp32 reference; int8 = the checkpoint's gated export)")
     p.add_argument("--no-fk", action="store_true", help="skip end-effector metrics")
+    p.add_argument("--release", type=int, metavar="TICKS", default=0,
+                   help="also the release commitment: at the TICKS ticks before each demo's first opening of the "
+                   "hand, the share of chunks that command opening (metrics/release.py)")
     args = p.parse_args(argv)
     if not args.ckpt:
         return coupling_only(args.data)
@@ -134,6 +139,8 @@ def main(argv=None) -> int:
         "offline": offline,
         "end_effector": fk_note,
     }
+    if args.release:
+        result["release"] = release_commitment(policy, demos, before_ticks=args.release, nfe=args.nfe)
     print(json.dumps(result, indent=2, default=lambda o: float(o) if isinstance(o, np.floating) else str(o)))
     return 0
 

@@ -352,3 +352,34 @@ def test_scene_trace_of_a_closed_loop_episode(priv_ckpt, priv_spec, tool):
     proc = tool("trace_scene.py", "--ckpt", str(priv_ckpt), "--seeds", "100000", "--values", "nope",
                 "--task", "place")
     assert proc.returncode == 2 and "nope" in proc.stderr
+
+
+def test_release_commitment_before_a_place_demo_lets_go(priv_ckpt, priv_dataset, tool):
+    """metrics/release.py: the demo's release tick (first opening after the grasp) and, at the ticks before it,
+    the chunks' fastest commanded opening; tools/offline_eval.py --release reports it."""
+    import json
+
+    from tp_policy_node.checkpoint import resolve_checkpoint_dir
+    from tp_policy_node.data.dataset_file import DatasetFile
+    from tp_policy_node.metrics.release import release_commitment, release_tick
+    from tp_policy_node.policy.policy import Policy
+
+    assert release_tick(np.array([0, 0, 1.5, 1.5, 0, 0, -1.5, -1.5, 0])) == 6
+    assert release_tick(np.array([0, -1.5, 0, 0])) is None  # opened before ever closing: no release
+    assert release_tick(np.array([0, 1.5, 0, 0])) is None
+    policy = Policy.from_checkpoint(resolve_checkpoint_dir(priv_ckpt))
+    with DatasetFile(priv_dataset) as ds:
+        demo = ds.load_demo(ds.demo_names[0])
+    grasp = demo.state(policy.layout.state_keys)[:, list(policy.layout.state_names).index("bhand_grasp_vel")]
+    r = release_tick(grasp)
+    assert r is not None and grasp[r] < -0.5 and (grasp[:r] >= -0.5).all() and (grasp[:r] > 0.5).any()
+    out = release_commitment(policy, [demo], before_ticks=4, nfe=2)
+    assert out["demos"] == 1 and out["per_demo"][0]["release_tick"] == r and out["offsets"] == [-4, -3, -2, -1]
+    assert all(0.0 <= s <= 1.0 for s in out["share_committed"]) and len(out["mean_fastest_open_rad_s"]) == 4
+    with pytest.raises(ValueError, match="nope"):
+        release_commitment(policy, [demo], column="nope")
+    proc = tool("offline_eval.py", "--ckpt", str(priv_ckpt), "--data", str(priv_dataset), "--split", "all",
+                "--stride", "50", "--nfe", "2", "--no-fk", "--release", "4")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)["release"]
+    assert report["demos"] == 1 and report["per_demo"][0]["release_tick"] == r
