@@ -14,7 +14,7 @@ def test_builtin_specs_load_and_share_topics():
     assert sim.state_names == (
         "wam_j1", "wam_j2", "wam_j3", "wam_j4", "wam_j5", "wam_j6", "wam_j7", "bhand_spread_vel", "bhand_grasp_vel",
     )
-    assert sim.state_dim == 9 and sim.low_dim_dim == 4
+    assert sim.state_dim == 9 and sim.low_dim_dim == 4 + 9  # hand joints + tool pose
     assert sim.windows.shift == 14
     # Same topics and layout: bags, datasets and checkpoints move between the two.
     assert [c.topic for c in sim.cameras] == [c.topic for c in real.cameras]
@@ -139,12 +139,13 @@ def test_mismatch_names_the_difference(sim_spec, sim_spec_dict):
 
 
 def test_the_jpeg_camera_spec_of_the_camera_jobs_is_cell_sim_but_for_the_transport():
-    """docs/results/cameras/cell_sim_jpeg.yaml (the camera main jobs record JPEG bags) is a copy of cell_sim: it
-    may differ in the cameras' transport and topic only, so a checkpoint trained on it runs on cell_sim."""
+    """docs/results/cameras/cell_sim_jpeg_tool.yaml (the camera main jobs record JPEG bags) is a copy of cell_sim:
+    it may differ in the cameras' transport and topic only, so a checkpoint trained on it runs on cell_sim.
+    (cell_sim_jpeg.yaml is the first camera runs' cell, before the tool pose joined the conditioning.)"""
     import dataclasses
     from pathlib import Path
 
-    jpeg = load_cell_spec(Path(__file__).resolve().parents[1] / "docs/results/cameras/cell_sim_jpeg.yaml")
+    jpeg = load_cell_spec(Path(__file__).resolve().parents[1] / "docs/results/cameras/cell_sim_jpeg_tool.yaml")
     sim = load_cell_spec("cell_sim")
     assert [c.transport for c in jpeg.cameras] == ["compressed", "compressed"]
     assert [c.topic for c in jpeg.cameras] == [f"{c.topic}/compressed" for c in sim.cameras]

@@ -9,6 +9,7 @@ import pytest
 
 from tp_policy_node.data.resampler import GridRow, NotReady, Resampler, resize_to_policy
 from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.model.wam import tool_pose_features
 from tp_wam_bridge.msgs.convert import HandCommandData, JointSample
 
 T0 = 1_700_000_000.0
@@ -41,7 +42,9 @@ def test_interpolation_is_exact_on_linear_motion(sim_spec):
     assert isinstance(row, GridRow)
     np.testing.assert_allclose(row.state[:7], 0.3 + 2.0 * (t - T0) * np.arange(1, 8), atol=1e-6)
     np.testing.assert_array_equal(row.state[7:], [0.1, -0.2])
-    np.testing.assert_array_equal(row.low_dim, np.full(4, 0.5))
+    np.testing.assert_array_equal(row.low_dim[:4], np.full(4, 0.5))
+    # the tool pose: forward kinematics of the interpolated joints of that tick
+    np.testing.assert_allclose(row.low_dim[4:], tool_pose_features(row.state[:7]), atol=1e-12)
     assert row.images["front"].shape == (72, 108, 3)  # the front view's region at its policy size
 
 
@@ -87,7 +90,7 @@ def test_live_history_pads_with_first_row_after_start_and_after_gaps(sim_spec):
     _feed(r, sim_spec, T0, T0 + 0.55)
     obs = r.observation(T0 + 0.5)
     h = sim_spec.windows.horizon
-    assert obs.state_history.shape == (h, 9) and obs.low_dim.shape == (2, 4)
+    assert obs.state_history.shape == (h, 9) and obs.low_dim.shape == (2, 4 + 9)
     assert obs.images["front"].shape == (2, 72, 108, 3)
     first = r.row(r.tick_of(T0 + 0.1))  # tick 0.0 has no sample at or before it (jitter)
     n_real = 5  # ticks 0.1 .. 0.5

@@ -1,5 +1,6 @@
-"""The follower's tool pose as conditioning (`source: follower_tool`): forward kinematics of the resampled
-follower joints, written by the converter and computed live by the same Resampler, refused where it cannot be."""
+"""The follower's tool pose as conditioning (`source: follower_tool`, in cell_sim and cell_real): forward
+kinematics of the resampled follower joints, written by the converter and computed live by the same Resampler,
+refused where it cannot be."""
 
 from __future__ import annotations
 
@@ -21,10 +22,12 @@ from tp_wam_bridge.msgs.typestore import jazzy_typestore
 
 
 def _tool_spec(sim_spec_dict, joints=None) -> CellSpec:
-    field = {"key": "follower_tool_pose", "source": "follower_tool", "field": "position"}
+    """cell_sim (which conditions on the whole tool pose), its tool-pose field reduced to `joints` if given."""
+    low = sim_spec_dict["conditioning"]["low_dim"]
+    field = next(f for f in low if f["source"] == "follower_tool")
+    assert field["key"] == "follower_tool_pose"
     if joints:
         field["joints"] = joints
-    sim_spec_dict["conditioning"]["low_dim"].append(field)
     return CellSpec.from_dict(sim_spec_dict)
 
 

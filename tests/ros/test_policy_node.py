@@ -156,14 +156,15 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
 
 @pytest.fixture(scope="module")
 def recorded_jpeg(tmp_path_factory, tiny_checkpoint):
-    """The cameras-only main job's cell (cell_sim with both cameras as JPEG on `.../compressed`) and a checkpoint
+    """The cameras-only main job's cell (cell_sim with both cameras as JPEG on `.../compressed`, the tool pose from
+    the follower's joints in the conditioning) and a checkpoint
     with the cpu preset's keypoint encoder on its policy images (front region 108x72, wrist 64x48)."""
     from pathlib import Path
 
     from tp_policy_node.data.synthetic_bags import SyntheticBagOptions, write_synthetic_bag
     from tp_wam_bridge.cell_spec import load_cell_spec
 
-    spec = load_cell_spec(Path(__file__).resolve().parents[2] / "docs/results/cameras/cell_sim_jpeg.yaml")
+    spec = load_cell_spec(Path(__file__).resolve().parents[2] / "docs/results/cameras/cell_sim_jpeg_tool.yaml")
     assert {c.transport for c in spec.cameras} == {"compressed"}
     root = tmp_path_factory.mktemp("policy_node_jpeg")
     bag = write_synthetic_bag(root / "demo", spec, SyntheticBagOptions(duration_s=2.5, t0_s=T0))

@@ -1,5 +1,6 @@
-# cell_sim with the cameras recorded as JPEG (sensor_msgs/CompressedImage, quality 90): ~20x smaller bags than raw
-# (docs/results.md, cameras). Everything else as the built-in cell_sim.
+# The first camera runs' cell (place_cam*.yaml, 2026-12-24): cell_sim as it was then, with the cameras recorded as
+# JPEG (sensor_msgs/CompressedImage, quality 90): ~20x smaller bags than raw. Kept to reproduce those runs; the
+# current camera jobs use cell_sim_jpeg_tool.yaml (cell_sim now conditions on the tool pose too).
 # The simulated WAM cell (tp_wam_bridge.sim): same topics and layout as the real cell, so bags,
 # datasets and checkpoints move between the two unchanged.
 name: wam_mug_hang_sim

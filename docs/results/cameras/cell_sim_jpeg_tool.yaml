@@ -1,6 +1,6 @@
-# cell_sim_jpeg.yaml with the follower's tool pose (forward kinematics of its joint encoders) in the conditioning.
-# cell_sim with the cameras recorded as JPEG (sensor_msgs/CompressedImage, quality 90): ~20x smaller bags than raw
-# (docs/results.md, cameras). Everything else as the built-in cell_sim.
+# The camera jobs' cell: the built-in cell_sim (front + wrist + joint history + hand + the tool pose from the
+# follower's encoders) with the cameras recorded as JPEG (sensor_msgs/CompressedImage, quality 90): ~20x smaller
+# bags than raw (docs/results.md, cameras). Everything else as cell_sim (tests/test_cell_spec.py checks it).
 # The simulated WAM cell (tp_wam_bridge.sim): same topics and layout as the real cell, so bags,
 # datasets and checkpoints move between the two unchanged.
 name: wam_mug_hang_sim

@@ -66,6 +66,9 @@ state:
 conditioning:
   low_dim:
     - {key: hand_joint_pos, source: hand, field: position}
+    # The tool pose by forward kinematics of the follower's encoders (what the WAM knows; Robomimic's eef_pos):
+    # without it a cameras-only policy cannot tell when the mug is down and lets go too slowly (docs/results.md).
+    - {key: follower_tool_pose, source: follower_tool, field: position}
   cameras: [front, wrist]
 
 windows:
