@@ -9,7 +9,8 @@ takes its EvalConfig YAML, e.g. a main job's eval/<run>.eval_config.yaml). Print
 one line per --every-s of simulated time: the time, the traced values (metres shown as cm), the task phase and the
 fingers' angle. The names are those of tp_wam_bridge.sim.scene_state.SCENE_STATE_NAMES (default: the handle's
 hole in the peg's frame, hang). With --chunks, also every chunk's rows of the named state columns (the spec's
-`state_names`, e.g. bhand_grasp_vel: whether the policy commits to letting go). Exit status: 0 traced, 2 bad arguments or a checkpoint that does not fit the cell.
+`state_names`, e.g. bhand_grasp_vel: whether the policy commits to letting go). Exit status: 0 traced, 2 bad
+arguments or a checkpoint that does not fit the cell.
 """
 
 from __future__ import annotations

@@ -52,3 +52,36 @@ def rechunk_zstd(bag: Path, compression: str = "zstd") -> None:
 @pytest.fixture()
 def zstd_rechunk():
     return rechunk_zstd
+
+
+def _push_bag(resampler, spec, bag, after=None) -> None:
+    """Replay `bag`'s messages in log order into `resampler` the way the policy node receives them (rosbags
+    messages -> tp_wam_bridge.msgs.convert -> push_*), calling `after()` after each one it pushed."""
+    from tp_policy_node.data.bag_reader import BagSource
+    from tp_wam_bridge.msgs import convert as cv
+    from tp_wam_bridge.msgs.typestore import jazzy_typestore
+
+    store = jazzy_typestore()
+    with BagSource(bag) as src:
+        for m in src.messages():
+            msg = store.deserialize_cdr(bytes(m.data), m.msgtype)
+            if m.topic == spec.follower.topic:
+                resampler.push_joint_state("follower", cv.joint_state_to_arrays(msg, spec.follower.joints))
+            elif m.topic == spec.hand.state.topic:
+                resampler.push_joint_state("hand", cv.joint_state_to_arrays(msg, spec.hand.state.joints))
+            elif m.topic == spec.hand.applied_topic:
+                resampler.push_hand_command_applied(cv.msg_to_hand_command(msg))
+            elif m.msgtype == "sensor_msgs/msg/Image":
+                cam = next(c.name for c in spec.cameras if c.topic == m.topic)
+                resampler.push_image(cam, cv.stamp_to_s(msg.header.stamp), cv.image_to_rgb(msg))
+            else:
+                continue
+            if after is not None:
+                after()
+
+
+@pytest.fixture(scope="session")
+def push_bag():
+    """push_bag(resampler, spec, bag, after=None): a bag's messages into a live Resampler, as the node gets them."""
+    return _push_bag
+

@@ -11,13 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from tp_policy_node.data.bag_reader import BagSource
 from tp_policy_node.data.converter import convert_bags
 from tp_policy_node.data.dataset_file import DatasetFile
 from tp_policy_node.data.resampler import NotReady, Resampler
 from tp_policy_node.data.windows import observation_at
-from tp_wam_bridge.msgs import convert as cv
-from tp_wam_bridge.msgs.typestore import jazzy_typestore
 
 
 def _windows(demo, keys, low_keys, cams, i, h, to):
@@ -28,7 +25,7 @@ def _windows(demo, keys, low_keys, cams, i, h, to):
     return s[idx], low[oi], {c: demo.obs[f"{c}_image"][oi] for c in cams}
 
 
-def test_live_windows_equal_converted_windows(make_bag, tmp_path, sim_spec):
+def test_live_windows_equal_converted_windows(make_bag, tmp_path, sim_spec, push_bag):
     def gap(topic, i, stamp, msg):  # 120 ms without follower states at 1.5 s: the demo splits there
         return None if topic == sim_spec.follower.topic and 1.5 <= stamp - 1_700_000_000.0 < 1.62 else msg
 
@@ -37,7 +34,6 @@ def test_live_windows_equal_converted_windows(make_bag, tmp_path, sim_spec):
     summary = convert_bags([bag], sim_spec, out, progress=False, config=None)
     assert summary["totals"]["demos"] == 2, summary["bags"][0]
 
-    store = jazzy_typestore()
     live = Resampler(sim_spec)
     w = sim_spec.windows
     with DatasetFile(out) as ds:
@@ -70,21 +66,7 @@ def test_live_windows_equal_converted_windows(make_bag, tmp_path, sim_spec):
             compared += 1
             k += 1
 
-    with BagSource(bag) as src:
-        for m in src.messages():
-            msg = store.deserialize_cdr(bytes(m.data), m.msgtype)
-            if m.topic == sim_spec.follower.topic:
-                live.push_joint_state("follower", cv.joint_state_to_arrays(msg, sim_spec.follower.joints))
-            elif m.topic == sim_spec.hand.state.topic:
-                live.push_joint_state("hand", cv.joint_state_to_arrays(msg, sim_spec.hand.state.joints))
-            elif m.topic == sim_spec.hand.applied_topic:
-                live.push_hand_command_applied(cv.msg_to_hand_command(msg))
-            elif m.msgtype == "sensor_msgs/msg/Image":
-                cam = next(c.name for c in sim_spec.cameras if c.topic == m.topic)
-                live.push_image(cam, cv.stamp_to_s(msg.header.stamp), cv.image_to_rgb(msg))
-            else:
-                continue
-            check_ready()
+    push_bag(live, sim_spec, bag, after=check_ready)
     assert compared == len(ticks) == summary["totals"]["ticks"]
     # The second demo starts after the gap: its first window is all padding of its first state.
     second = demos[1]

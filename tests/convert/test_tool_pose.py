@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tp_policy_node.data.bag_reader import BagSource
 from tp_policy_node.data.converter import convert_bags
 from tp_policy_node.data.dataset_file import DatasetFile
 from tp_policy_node.data.layout import DataLayout
@@ -17,8 +16,6 @@ from tp_policy_node.serve.params import topic_defaults
 from tp_wam_bridge.cell_spec import TOOL_POSE_COLUMNS, CellSpec
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.model.wam import follower_model, tool_pose_features
-from tp_wam_bridge.msgs import convert as cv
-from tp_wam_bridge.msgs.typestore import jazzy_typestore
 
 
 def _tool_spec(sim_spec_dict, joints=None) -> CellSpec:
@@ -43,7 +40,7 @@ def test_the_tool_pose_is_the_forward_kinematics_of_the_follower_joints():
 
 
 def test_the_converter_writes_the_tool_pose_and_the_live_resampler_computes_the_same(make_bag, tmp_path,
-                                                                                    sim_spec_dict):
+                                                                                    sim_spec_dict, push_bag):
     spec = _tool_spec(sim_spec_dict)
     assert DataLayout.from_spec(spec).low_dim_names[-9:] == tuple(f"follower_tool_pose.{c}" for c in TOOL_POSE_COLUMNS)
     assert "topics.follower" in topic_defaults(spec)
@@ -60,19 +57,7 @@ def test_the_converter_writes_the_tool_pose_and_the_live_resampler_computes_the_
     assert np.ptp(tool[:, :3], axis=0).max() > 1e-3  # the synthetic arm moves, so does its tool
 
     live = Resampler(spec)
-    store = jazzy_typestore()
-    with BagSource(bag) as src:
-        for m in src.messages():
-            msg = store.deserialize_cdr(bytes(m.data), m.msgtype)
-            if m.topic == spec.follower.topic:
-                live.push_joint_state("follower", cv.joint_state_to_arrays(msg, spec.follower.joints))
-            elif m.topic == spec.hand.state.topic:
-                live.push_joint_state("hand", cv.joint_state_to_arrays(msg, spec.hand.state.joints))
-            elif m.topic == spec.hand.applied_topic:
-                live.push_hand_command_applied(cv.msg_to_hand_command(msg))
-            elif m.msgtype == "sensor_msgs/msg/Image":
-                cam = next(c.name for c in spec.cameras if c.topic == m.topic)
-                live.push_image(cam, cv.stamp_to_s(msg.header.stamp), cv.image_to_rgb(msg))
+    push_bag(live, spec, bag)
     compared = 0
     for i, t in enumerate(demo.timestamps_s[spec.windows.obs_window:], start=spec.windows.obs_window):
         obs = live.observation(float(t))

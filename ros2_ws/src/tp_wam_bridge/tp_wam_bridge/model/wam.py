@@ -17,7 +17,6 @@ give in DH frame i) relative to joint i.
 from __future__ import annotations
 
 import functools
-
 from collections.abc import Sequence
 from dataclasses import dataclass
 
