@@ -39,10 +39,11 @@ rows:
      note: "hung; grasped 41/60; 2 seeds x 30; world-frame scene state, plain demos (the same at 12000 steps)",
      date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
      reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_s0.yaml` (s1)"}
-  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 4, episodes: 30,
-     note: "does not work yet (cameras-only, what the real cell has): grasped and carried 30/30, over the coaster 25/30; 100 demos: 2/30; keypoint encoder, front region 108x72",
+  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 34, episodes: 60,
+     note: "below the 90 % target (cameras-only, what the real cell has): 2 seeds x 30 (20, 14); tool pose from the encoders, hand snapped to the button's levels; failures: hands that never open, set-downs 3-5.5 cm off; before the tool pose 4/30",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
-     reproduce: "`tools/demo.py --config docs/results/cameras/place_cam250.yaml`"}
+     reproduce: "`tools/demo.py --config docs/results/cameras/place_cam_tool.yaml` (seed 1: `training: {seed: 1}`)"}
   - {task: place, spec: cell_sim, method: TP, nfe: 10, path: over ROS, successes: null, episodes: null,
-     note: "not measured: no camera policy works yet", date: "2026-12-24", machine: "-", budget: "-",
+     note: "not measured yet (tests/ros: a camera checkpoint's node sees the converter's windows bit for bit)",
+     date: "2026-12-24", machine: "-", budget: "-",
      reproduce: "`tools/ros_evaluate.py --ckpt <a camera checkpoint>`"}
