@@ -9,7 +9,8 @@ import pytest
 
 from tp_policy_node.data.dataset_file import DatasetWriter
 from tp_policy_node.train.config import build_train_config
-from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.cell_spec import TOOL_POSE_COLUMNS, CellSpec
+from tp_wam_bridge.model.wam import tool_pose_features
 
 IMAGE_SIZE = 16
 
@@ -25,6 +26,16 @@ def tiny_spec(sim_spec_dict: dict, cameras=("front",), size: int = IMAGE_SIZE, l
     return CellSpec.from_dict(d)
 
 
+def with_derived(obs: dict, spec: CellSpec) -> dict:
+    """`obs` with the fields a cell derives from others: the tool pose from the follower joints, as the converter
+    writes it (data/resampler.py)."""
+    for f in spec.conditioning.low_dim:
+        if f.source == "follower_tool":
+            keep = [TOOL_POSE_COLUMNS.index(c) for c in spec.field_columns(f)]
+            obs[f.key] = np.stack([tool_pose_features(q)[keep] for q in np.asarray(obs["follower_joint_pos"], float)])
+    return obs
+
+
 def demo_arrays(spec: CellSpec, n: int, rng: np.random.Generator, phase: float = 0.0) -> dict:
     """A smooth synthetic demo: joints follow sines, the hand command steps, images brighten with the phase."""
     t = np.arange(n) * 0.1
@@ -38,7 +49,7 @@ def demo_arrays(spec: CellSpec, n: int, rng: np.random.Generator, phase: float =
         base = (np.linspace(0, 200, n)[:, None, None, None] + 30 * phase).astype(np.int64)
         noise = rng.integers(0, 40, (n, cam.policy_height, cam.policy_width, 3))
         obs[cam.obs_key] = np.clip(base + noise, 0, 255).astype(np.uint8)
-    return obs
+    return with_derived(obs, spec)
 
 
 def write_dataset(path, spec: CellSpec, demos: int = 4, length: int = 40, seed: int = 0):
@@ -102,7 +113,7 @@ def learn():
 
     return SimpleNamespace(
         tiny_spec=tiny_spec, demo_arrays=demo_arrays, write_dataset=write_dataset, tiny_config=tiny_config,
-        toy_two_modes=toy_two_modes, toy_mode=TOY_MODE,
+        toy_two_modes=toy_two_modes, toy_mode=TOY_MODE, with_derived=with_derived,
     )
 
 

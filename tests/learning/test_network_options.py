@@ -96,7 +96,7 @@ def test_bad_network_options_are_refused_naming_the_key(tmp_path, learn, sim_spe
         learn.tiny_config(path, data={"path": str(path), "still": {"threshold": 0.1, "keep_fraction": 2.0}})
 
 
-def _still_dataset(path, spec, rng):
+def _still_dataset(path, spec, rng, with_derived):
     """Demos that move, then hold perfectly still for 20 ticks, then move again."""
     with DatasetWriter(path, spec) as w:
         for i in range(3):
@@ -109,13 +109,13 @@ def _still_dataset(path, spec, rng):
                    "hand_joint_pos": np.zeros((n, 4)) + 0.01 * rng.normal(size=(n, 4))}
             for cam in spec.policy_cameras:
                 obs[cam.obs_key] = rng.integers(0, 255, (n, cam.policy_height, cam.policy_width, 3), dtype=np.uint8)
-            w.add_demo(obs, t + 100.0)
+            w.add_demo(with_derived(obs, spec), t + 100.0)
     return path
 
 
 def test_still_windows_are_found_and_dropped_by_the_configured_fraction(tmp_path, learn, sim_spec_dict):
     spec = learn.tiny_spec(sim_spec_dict)
-    path = _still_dataset(tmp_path / "still.hdf5", spec, np.random.default_rng(0))
+    path = _still_dataset(tmp_path / "still.hdf5", spec, np.random.default_rng(0), learn.with_derived)
     base = Trainer(learn.tiny_config(path), tmp_path / "all")
     still = base.train_set.still_windows(1e-6)
     # Still exactly when the state at t equals every future state t+1 .. t+d (the last state repeated past the

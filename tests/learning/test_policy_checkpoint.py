@@ -189,7 +189,7 @@ def test_any_camera_count_and_state_only(tmp_path, learn, sim_spec_dict, method,
     _, spec, demo = train(tmp_path, learn, sim_spec_dict, method=method, cameras=cameras, low_dim=low_dim)
     policy = Policy.from_checkpoint(tmp_path / "run")
     obs = observation_at(demo, 15, spec)
-    assert set(obs.images) == set(cameras) and obs.low_dim.shape[1] == (4 if low_dim else 0)
+    assert set(obs.images) == set(cameras) and obs.low_dim.shape[1] == (4 + 9 if low_dim else 0)  # hand + tool pose
     nfe = 4 if method != "ddpm" else 5
     sampler = None if method != "ddpm" else "ddim"
     out = policy.act(obs, nfe=nfe, sampler=sampler, generator=0, return_trajectory=True)

@@ -25,7 +25,7 @@ from tp_wam_bridge.cell_spec import WindowSpec
 W = WindowSpec()  # H = 16, o = 2, K = 8, To = 2, pads 15 / 15
 
 
-def counting_demo(n: int, spec) -> DemoArrays:
+def counting_demo(n: int, spec, with_derived) -> DemoArrays:
     """A demo whose state column 0 is the tick index, so windows can be read off directly."""
     t = np.arange(n, dtype=np.float64)
     obs = {
@@ -36,7 +36,7 @@ def counting_demo(n: int, spec) -> DemoArrays:
     for cam in spec.policy_cameras:
         obs[cam.obs_key] = (np.arange(n)[:, None, None, None] * np.ones((1, cam.policy_height, cam.policy_width, 3))
                             ).astype(np.uint8)
-    return DemoArrays("demo_0", obs, t * 0.1 + 5.0, {})
+    return DemoArrays("demo_0", with_derived(obs, spec), t * 0.1 + 5.0, {})
 
 
 def test_windows_follow_method_md():
@@ -75,7 +75,7 @@ def test_padding_limits_select_the_sample_ticks():
 
 def test_observation_at_and_training_batch_agree(sim_spec_dict, learn):
     spec = learn.tiny_spec(sim_spec_dict, cameras=("front", "wrist"))
-    demo = counting_demo(50, spec)
+    demo = counting_demo(50, spec, learn.with_derived)
     layout = DataLayout.from_spec(spec)
     obs = observation_at(demo, 3, spec)
     assert obs.stamp_s == pytest.approx(5.3)

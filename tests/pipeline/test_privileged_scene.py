@@ -247,7 +247,8 @@ def test_a_scene_source_without_a_scene_stream_is_a_config_error():
     data["conditioning"]["low_dim"].append({"key": "scene_state", "source": "scene", "field": "position"})
     with pytest.raises(ConfigError) as err:
         CellSpec.from_dict(data)
-    assert err.value.key == "conditioning.low_dim[1].source" and "no" in str(err.value)
+    index = len(data["conditioning"]["low_dim"]) - 1
+    assert err.value.key == f"conditioning.low_dim[{index}].source" and "no" in str(err.value)
     data = load_cell_spec("cell_sim_privileged").to_dict()
     data["conditioning"]["low_dim"][1]["field"] = "velocity"
     with pytest.raises(ConfigError, match="only has field 'position'"):
