@@ -1,10 +1,11 @@
-# The cameras-only main job on `lift` (issue 29): place_cam.yaml's cell (cell_sim, both cameras JPEG), encoders and
-# training on the easiest rung: grasp the mug around its body and hold it up.
+# The cameras-only main job on `lift` (issue 29), place_cam_tool.yaml's cell and recipe (cell_sim with the tool
+# pose, both cameras JPEG; the hand snapped to the button's levels) on the easiest rung: grasp the mug around its
+# body and hold it up. Not measured yet (a first run on the cell before the tool pose was stopped at step 600).
 name: lift_cameras
-spec: docs/results/cameras/cell_sim_jpeg.yaml
+spec: docs/results/cameras/cell_sim_jpeg_tool.yaml
 sim: {task: lift}
 demos: {episodes: 100}
-training: {steps: 3000}
+training: {steps: 3000, set: {policy.inference.snap_levels: true}}
 student: null
 replay_episodes: 0
 ros_episodes: 0
