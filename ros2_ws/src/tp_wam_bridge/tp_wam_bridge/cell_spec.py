@@ -149,6 +149,12 @@ class FieldSpec:
     joints: tuple[str, ...] = ()  # subset of the source's joints, in order; empty = all of them
 
 
+def stream_read(f: FieldSpec) -> tuple[str, str]:
+    """The recorded stream (source) and JointState field a state / low-dim field is computed from: its own, or for
+    the derived tool pose (`follower_tool`) the follower's joint positions."""
+    return ("follower", "position") if f.source == "follower_tool" else (f.source, f.field)
+
+
 @dataclass(frozen=True)
 class ConditioningSpec:
     """What the policy is conditioned on besides the state history."""

@@ -17,7 +17,7 @@ import numpy as np
 
 from tp_policy_node.data.bag_reader import BagSource, header_stamp_s
 from tp_policy_node.data.joint_state_batch import JointStateBatchDecoder
-from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.cell_spec import CellSpec, stream_read
 from tp_wam_bridge.msgs import convert as cv
 from tp_wam_bridge.msgs.typestore import jazzy_typestore
 
@@ -205,7 +205,7 @@ def expected_topics(spec: CellSpec, hand_command_from: str = "applied") -> dict[
     hand_command_from='hand_joint_states': the applied hand command is derived from the hand's joint states
     (ConverterConfig.hand_command_from), so the applied topic is not required and the hand's is.
     """
-    sources = {f.source for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
+    sources = {stream_read(f)[0] for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
     derive = hand_command_from == "hand_joint_states" and "hand_command_applied" in sources
     r = spec.resample
     out: dict[str, ExpectedTopic] = {}
@@ -237,7 +237,8 @@ def expected_topics(spec: CellSpec, hand_command_from: str = "applied") -> dict[
 def read_fields(spec: CellSpec, source: str) -> tuple[str, ...]:
     """The JointState fields ('position', 'velocity', 'effort') the spec's state and conditioning read of a source;
     a message with NaN / Inf in one of them is dropped by the conversion."""
-    fields = {f.field for f in tuple(spec.state) + tuple(spec.conditioning.low_dim) if f.source == source}
+    reads = [stream_read(f) for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)]
+    fields = {fld for src, fld in reads if src == source}
     return tuple(x for x in ("position", "velocity", "effort") if x in fields)
 
 

@@ -41,7 +41,7 @@ import numpy as np
 
 from tp_policy_node.data.images import resize_frames
 from tp_policy_node.data.observation import Observation
-from tp_wam_bridge.cell_spec import TOOL_POSE_COLUMNS, CameraSpec, CellSpec
+from tp_wam_bridge.cell_spec import TOOL_POSE_COLUMNS, CameraSpec, CellSpec, stream_read
 from tp_wam_bridge.model.wam import tool_pose_features
 from tp_wam_bridge.msgs.convert import HandCommandData, JointSample
 
@@ -400,7 +400,7 @@ class Resampler:
         """One input per source the spec reads; its value vector holds every field read from it, field-major."""
         needed: dict[str, set[str]] = {}
         for f in tuple(self.spec.state) + tuple(self.spec.conditioning.low_dim):
-            src, fld = ("follower", "position") if f.source == TOOL else (f.source, f.field)
+            src, fld = stream_read(f)
             needed.setdefault(src, set()).add(fld)
         o = self.options
         for src, fields in needed.items():
@@ -605,7 +605,9 @@ class Resampler:
 
     # ------------------------------------------------------------------------------------- rows
     def row(self, tick: int, images: bool = True) -> GridRow | NotReady:
-        """The row at `tick` from the buffered messages (images decoded only if `images`)."""
+        """The row at `tick` from the buffered messages (images decoded and the low-dim conditioning, e.g. the
+        tool pose's kinematics, computed only if `images`: the observation window's rows, not the older state
+        history's)."""
         t = self.tick_time(tick)
         values: dict[str, np.ndarray] = {}
         frames: dict[str, _Frame] = {}
@@ -618,7 +620,7 @@ class Resampler:
             else:
                 values[name] = got
         state = np.concatenate([r.value(values) for r in self._state_reads])
-        low = [r.value(values) for r in self._low_reads]
+        low = [r.value(values) for r in self._low_reads] if images else []
         low_dim = np.concatenate(low) if low else np.zeros(0)
         t_prev = self.tick_time(tick - 1)
         brk = ""

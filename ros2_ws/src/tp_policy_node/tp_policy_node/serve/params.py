@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from tp_policy_node.serve.replan import REPLAN_MODES
-from tp_wam_bridge.cell_spec import CellSpec
+from tp_wam_bridge.cell_spec import CellSpec, stream_read
 from tp_wam_bridge.config_io import ConfigError
 from tp_wam_bridge.serve.params import param
 
@@ -121,9 +121,7 @@ def topic_defaults(spec: CellSpec, sources: tuple[str, ...] | None = None) -> di
     state; the ones the state or the conditioning read) and 'camera.<name>' for each policy camera. `sources`
     restricts the joint inputs (the resampler's own list, when given).
     """
-    # the tool pose is computed from the follower's joint states
-    used = {"follower" if f.source == "follower_tool" else f.source
-            for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
+    used = {stream_read(f)[0] for f in tuple(spec.state) + tuple(spec.conditioning.low_dim)}
     if sources is not None:
         used &= set(sources)
     topics = {}
