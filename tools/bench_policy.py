@@ -6,6 +6,7 @@
     python tools/bench_policy.py --preset cpu --threads 1
     python tools/bench_policy.py --backend onnx int8 --threads 2
     python tools/bench_policy.py --ladder --compile # also the one-optimization-at-a-time table, torch.compile
+    python tools/bench_policy.py --ckpt runs/cams/train/temporal --threads 1 2   # a trained checkpoint, its cell
 
 A policy step = check + normalize the observation (2 cameras x 2 frames at the cell spec's 96x96, 4 hand
 joints, 16 x 9 history), encode, sample with the given NFE, un-normalize. Weights are random (timing does not
@@ -21,6 +22,11 @@ benchmark's own observation stream (timing does not depend on the ranges). Every
 consecutive ticks, all backends in turn at each tick, so a changing machine load hits them alike. Prints markdown
 tables (docs/benchmarks.md, "Policy inference") with the machine (CPU model, vector extensions) and its load
 before and after, so runs on a busy machine can be told apart.
+
+--ckpt times a trained checkpoint instead: its own weights, encoders and camera layout (the cell spec it was
+trained on: region of interest, per-camera sizes, low-dim keys), on the backends a deployment can select (eager,
+onnx, and `auto`, what the node and tools/evaluate.py run by default: int8 where the checkpoint's graphs pass the
+accuracy gate, else onnx), at 1-10 NFE of its own method and sampler.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tp_policy_node.checkpoint import CheckpointError
 from tp_policy_node.data.layout import DataLayout
 from tp_policy_node.data.normalizer import Normalizer
 from tp_policy_node.data.observation import Observation
@@ -153,6 +160,38 @@ def observation_stream(spec, count: int, seed: int = 0) -> list[Observation]:
     return out
 
 
+CKPT_BACKENDS = ("eager", "onnx", "auto")
+
+
+def checkpoint_table(ckpt: str, threads: int, reps: int, warmup: int) -> tuple[list[str], dict]:
+    """One table for a trained checkpoint: NFE 1, 2, 4, 10 x the backends of CKPT_BACKENDS, at `threads`."""
+    torch.set_num_threads(threads)
+    policies = {b: Policy.from_checkpoint(ckpt, backend=b, threads=threads) for b in CKPT_BACKENDS}
+    first = policies["eager"]
+    spec = first.spec
+    if spec is None:
+        raise CheckpointError(f"{ckpt}: no cell spec (a Robomimic checkpoint): no camera layout to time it on")
+    stream = observation_stream(spec, warmup + reps + 2)
+    auto = policies["auto"]
+    chosen = f"{auto.backend}: U-Net {auto.precision['unet']}, encoders {auto.precision['encoders']}"
+    cams = ", ".join(f"{c.name} {c.policy_width}x{c.policy_height}" for c in spec.policy_cameras)
+    table = [f"\nPolicy step, checkpoint {first.checkpoint_dir} ({first.method}, encoder "
+             f"{first.config.encoder.trunk}, cameras {cams}, "
+             f"{spec.low_dim_dim} low-dim), {threads} thread{'s' if threads > 1 else ''} (median / p95 ms over "
+             f"{reps} consecutive ticks; auto chose {chosen})\n",
+             f"| NFE | {' | '.join(CKPT_BACKENDS)} |", "|---|" + "---|" * len(CKPT_BACKENDS)]
+    medians = {}
+    for nfe in (1, 2, 4, 10):
+        steps = [lambda o, p=policies[b], k=nfe: p.act(o, nfe=k, generator=0) for b in CKPT_BACKENDS]
+        for p in policies.values():
+            p.reset()
+        stats = time_round_robin(steps, stream, reps, warmup)
+        table.append(f"| {nfe} | " + " | ".join(f"{m:.1f} / {q:.1f}" for m, q in stats) + " |")
+        medians.update({(nfe, b): m for b, (m, _) in zip(CKPT_BACKENDS, stats)})
+        print(f"  measured {table[-1]}", file=sys.stderr, flush=True)
+    return table, {"medians": medians, "policies": policies, "stream": stream}
+
+
 def plain_step(policy: Policy, obs: Observation, nfe: int, sampler: str) -> np.ndarray:
     """The unoptimized reference: eager, all frames encoded, a full forward per NFE."""
     model = policy.model
@@ -216,7 +255,7 @@ def parameter_table() -> list[str]:
 def profile_fastest(policy: Policy, stream: list[Observation], nfe: int, reps: int) -> list[str]:
     """Where the fastest path's time goes for one step (medians over `reps` ticks)."""
     parts = {"preprocess (checks, normalize)": [], "encoder (new frames only)": [], "observation FiLM terms": [],
-             "U-Net body x NFE": [], "post-process": []}
+             "network body x NFE": [], "post-process": []}
     model = policy.model
     for obs in stream[:reps]:
         t0 = time.perf_counter()
@@ -333,8 +372,11 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="5 timed ticks per row")
     p.add_argument("--ladder", action="store_true", help="also the one-optimization-at-a-time table (TP-10)")
     p.add_argument("--compile", action="store_true", help="also time torch.compile of the U-Net body")
+    p.add_argument("--ckpt", help="time this trained checkpoint (its cell, weights, encoders) instead of a preset")
     args = p.parse_args(argv)
     reps = 5 if args.quick else args.reps
+    if args.ckpt:
+        return main_checkpoint(args, reps)
     spec = load_cell_spec("cell_sim")
     info = machine()
     print(f"machine: {info['cpu']}, nproc {info['nproc']}, vector extensions {' '.join(info['extensions'])} "
@@ -382,6 +424,33 @@ def main(argv=None) -> int:
     if args.compile:
         print("\n" + compile_row(make_policy(preset(args.preset, "temporal"), spec, "onnx", True, args.threads[-1]),
                                  stream, reps))
+    print(f"\nload average after: {load()}; benchmark wall time {time.perf_counter() - start_all:.0f} s")
+    return 0
+
+
+def main_checkpoint(args, reps: int) -> int:
+    info = machine()
+    print(f"machine: {info['cpu']}, nproc {info['nproc']}, vector extensions {' '.join(info['extensions'])} "
+          f"(not: {' '.join(info['missing'])}), torch {info['torch']}, onnxruntime {info['onnxruntime']}, "
+          f"Python {info['python']}")
+    print(f"load average before: {load()}")
+    print(f"command: python tools/bench_policy.py {' '.join(sys.argv[1:])}".rstrip())
+    start_all = time.perf_counter()
+    summary = []
+    for threads in args.threads:
+        try:
+            table, last = checkpoint_table(args.ckpt, threads, reps, args.warmup)
+        except CheckpointError as exc:
+            print(f"bench_policy.py: {exc}", file=sys.stderr)
+            return 2
+        print("\n".join(table))
+        print(f"(load average now: {load()})")
+        summary.append(f"- {threads} thread{'s' if threads > 1 else ''}: auto TP-10 "
+                       f"{last['medians'][(10, 'auto')]:.1f} ms median")
+        print(f"\nWhere the auto step's time goes (10 NFE, {threads} thread(s))\n")
+        print("\n".join(profile_fastest(last["policies"]["auto"], last["stream"], 10, reps)))
+    print("\nThe default backend's whole step (both encoders + 10 NFE)\n")
+    print("\n".join(summary))
     print(f"\nload average after: {load()}; benchmark wall time {time.perf_counter() - start_all:.0f} s")
     return 0
 

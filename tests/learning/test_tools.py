@@ -84,3 +84,24 @@ def test_model_free_references_are_exact_for_uniform_motion():
     hold = np.linalg.norm(_ee_positions(refs["hold"], fk, range(7)) - truth_p, axis=1)
     assert hold[1] == 0.0 and np.all(np.diff(hold[1:]) > 0)
     assert np.linalg.norm(_ee_positions(refs["constant_velocity"], fk, range(7)) - truth_p, axis=1).max() < 1e-9
+
+
+def test_bench_policy_times_a_trained_checkpoint_on_its_own_cell(tmp_path, learn, sim_spec_dict):
+    spec = learn.tiny_spec(sim_spec_dict, cameras=("front", "wrist"))
+    data = learn.write_dataset(tmp_path / "d.hdf5", spec, demos=3, length=30)
+    Trainer(learn.tiny_config(data, "temporal", steps=3), tmp_path / "run").run()
+    out = run_tool(TOOLS / "bench_policy.py", "--ckpt", tmp_path / "run", "--threads", "1", "--reps", "2",
+                   "--warmup", "1")
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    head = next(line for line in lines if line.startswith("Policy step, checkpoint"))
+    # the checkpoint's own camera layout, not the cell_sim preset's, and the backend `auto` selected
+    assert "front 16x16, wrist 16x16" in head and "auto chose " in head
+    rows = [line for line in lines if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
+    assert [int(r.split("|")[1]) for r in rows] == [1, 2, 4, 10]
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")[1:]]
+        assert len(cells) == 3 and all(float(c.split(" / ")[0]) > 0 for c in cells)
+    assert any(line.startswith("- 1 thread: auto TP-10 ") for line in lines)
+    bad = run_tool(TOOLS / "bench_policy.py", "--ckpt", tmp_path / "nothing", "--threads", "1")
+    assert bad.returncode != 0 and "nothing" in bad.stderr
