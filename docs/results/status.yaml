@@ -43,7 +43,15 @@ rows:
      note: "below the 90 % target (cameras-only, what the real cell has): 2 seeds x 30 (20, 14); tool pose from the encoders, hand snapped to the button's levels; failures: hands that never open, set-downs 3-5.5 cm off; before the tool pose 4/30",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
      reproduce: "`tools/demo.py --config docs/results/cameras/place_cam_tool.yaml` (seed 1: `training: {seed: 1}`)"}
-  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: over ROS, successes: null, episodes: null,
-     note: "not measured yet (tests/ros: a camera checkpoint's node sees the converter's windows bit for bit)",
-     date: "2026-12-24", machine: "-", budget: "-",
-     reproduce: "`tools/ros_evaluate.py --ckpt <a camera checkpoint>`"}
+  - {task: place, spec: cell_sim, method: TP one-step student, nfe: 1, path: lockstep, successes: 20, episodes: 30,
+     note: "below the 80 % target: the student of the seed-0 camera policy reaches its teacher (20/30 at 10 NFE); the plain policy at 1 NFE 0/30; on-policy distillation, 2 rounds",
+     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256 + 2 x 300 steps",
+     reproduce: "`tools/distill_on_policy.py --teacher <the camera run> ...` (docs/results.md, third camera session)"}
+  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: over ROS, successes: 8, episodes: 10,
+     note: "the seed-0 camera checkpoint (6/10 lockstep on the same scenes): sim_cell renders JPEG topics, the policy node decodes them; delivery delay median 28-30 ms",
+     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
+     reproduce: "`tools/ros_evaluate.py --ckpt <the camera run> --spec docs/results/cameras/cell_sim_jpeg_tool.yaml --episodes 10`"}
+  - {task: lift, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 58, episodes: 60,
+     note: "cameras-only, 2 training seeds x 30 (30, 28); the main job end to end for seed 0 (42 min beside other work, 1.3 GB of bags); over ROS 9/10 (seed 0)",
+     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`tools/demo.py --config docs/results/cameras/lift_cam.yaml` (seed 1: `training: {seed: 1}`)"}

@@ -6,6 +6,7 @@ The quick job's success rates are meaningless (a few training steps); these test
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import h5py
@@ -58,6 +59,13 @@ def test_quick_job_artifacts_are_real(quick_run):
         assert meta["method"]["name"] == m and meta["step"] == cfg.training.steps
     ev = json.loads((out / "eval" / "temporal_nfe10" / "eval.json").read_text())
     assert ev["summary"]["episodes"] == 2 and len(ev["episodes"]) == 2
+    # The report says what the job keeps on disk: the bags as measured here, per demo too.
+    bag_bytes = sum(f.stat().st_size for f in (out / "demos").rglob("*") if f.is_file())
+    report = (out / "report" / "report.md").read_text()
+    disk = re.search(r"Disk: bags `demos/` ([0-9.]+) MB \((\d+) demos, ([0-9.]+) MB per demo\)", report)
+    assert disk, "no disk line in the report"
+    assert abs(float(disk[1]) - bag_bytes / 1e6) <= 0.05 and int(disk[2]) == cfg.demos.episodes
+    assert re.search(r"dataset `data/` [0-9.]+ MB", report)
     assert all(e["chunks"] > 0 and e["latency_ms"] for e in ev["episodes"])
     # The evaluation ran on the very simulated cell the demos were written with (one file, both recorded).
     sim_written = read_mapping(out / "sim_config.yaml")

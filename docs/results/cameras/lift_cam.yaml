@@ -1,6 +1,7 @@
 # The cameras-only main job on `lift` (issue 29), place_cam_tool.yaml's cell and recipe (cell_sim with the tool
 # pose, both cameras JPEG; the hand snapped to the button's levels) on the easiest rung: grasp the mug around its
-# body and hold it up. Not measured yet (a first run on the cell before the tool pose was stopped at step 600).
+# body and hold it up. Measured 2026-12-24: 30/30 held out (seed 0, this job end to end, 42 min beside other work)
+# and 28/30 (training seed 1): docs/results.md "Cameras-only `lift` 30/30".
 name: lift_cameras
 spec: docs/results/cameras/cell_sim_jpeg_tool.yaml
 sim: {task: lift}

@@ -471,6 +471,10 @@ def write_report(job, command: str | None = None) -> Path:
         add("Invocations of the main job in this folder (wall time from start to the last stage, the report "
             "excluded): " + "; ".join(f"{i['started_utc']}: {i['wall_s']:.0f} s, {len(i['jobs'])} stages run, "
                                       f"{len(i['skipped'])} skipped" for i in inv) + ".")
+    disk = disk_usage(job.out)
+    if disk:
+        add("")
+        add("Disk: " + "; ".join(disk) + ".")
     add("")
     add("## Reproduce")
     add("")
@@ -483,6 +487,34 @@ def write_report(job, command: str | None = None) -> Path:
     path = rdir / "report.md"
     atomic_write_text(path, "\n".join(lines))
     return path
+
+
+def _tree_bytes(path: Path) -> tuple[int, int]:
+    """(bytes, files) of the regular files under `path` (0, 0 where it does not exist)."""
+    if path.is_file():
+        return path.stat().st_size, 1
+    total = count = 0
+    for f in path.rglob("*") if path.is_dir() else ():
+        if f.is_file() and not f.is_symlink():
+            total += f.stat().st_size
+            count += 1
+    return total, count
+
+
+def disk_usage(out: Path) -> list[str]:
+    """What the job keeps on disk, per folder: the bags (and per demo), the dataset, the training runs."""
+    parts = []
+    bags, _ = _tree_bytes(out / "demos")
+    if bags:
+        demos = sum(1 for d in (out / "demos").glob("demo_*") if d.is_dir())
+        per = f", {bags / demos / 1e6:.1f} MB per demo" if demos else ""
+        parts.append(f"bags `demos/` {bags / 1e6:.1f} MB ({demos} demos{per})")
+    folders = (("data", "dataset `data/`"), ("train", "checkpoints `train/`"), ("eval", "evaluations `eval/`"))
+    for name, label in folders:
+        size, _ = _tree_bytes(out / name)
+        if size:
+            parts.append(f"{label} {size / 1e6:.1f} MB")
+    return parts
 
 
 def student_lines(job) -> list[str]:
