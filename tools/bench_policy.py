@@ -173,7 +173,7 @@ def checkpoint_table(ckpt: str, threads: int, reps: int, warmup: int) -> tuple[l
         raise CheckpointError(f"{ckpt}: no cell spec (a Robomimic checkpoint): no camera layout to time it on")
     stream = observation_stream(spec, warmup + reps + 2)
     auto = policies["auto"]
-    chosen = f"{auto.backend}: U-Net {auto.precision['unet']}, encoders {auto.precision['encoders']}"
+    chosen = f"{auto.backend}: network {auto.precision['unet']}, encoders {auto.precision['encoders']}"
     cams = ", ".join(f"{c.name} {c.policy_width}x{c.policy_height}" for c in spec.policy_cameras)
     table = [f"\nPolicy step, checkpoint {first.checkpoint_dir} ({first.method}, encoder "
              f"{first.config.encoder.trunk}, cameras {cams}, "
@@ -376,14 +376,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     reps = 5 if args.quick else args.reps
     if args.ckpt:
-        return main_checkpoint(args, reps)
+        return main_checkpoint(args, reps, sys.argv[1:] if argv is None else argv)
     spec = load_cell_spec("cell_sim")
-    info = machine()
-    print(f"machine: {info['cpu']}, nproc {info['nproc']}, vector extensions {' '.join(info['extensions'])} "
-          f"(not: {' '.join(info['missing'])}), torch {info['torch']}, onnxruntime {info['onnxruntime']}, "
-          f"Python {info['python']}")
-    print(f"load average before: {load()}")
-    print(f"command: python tools/bench_policy.py {' '.join(sys.argv[1:] if argv is None else argv)}".rstrip())
+    print_header(sys.argv[1:] if argv is None else argv)
     print("\nParameter counts (cell_sim: 2 cameras, D = 9, 4 low-dim, H = 16, To = 2)\n")
     print("\n".join(parameter_table()))
     stream = observation_stream(spec, args.warmup + reps + 2)
@@ -428,13 +423,18 @@ def main(argv=None) -> int:
     return 0
 
 
-def main_checkpoint(args, reps: int) -> int:
+def print_header(argv) -> None:
+    """The machine, its load and the command: what every table of this benchmark is read beside."""
     info = machine()
     print(f"machine: {info['cpu']}, nproc {info['nproc']}, vector extensions {' '.join(info['extensions'])} "
           f"(not: {' '.join(info['missing'])}), torch {info['torch']}, onnxruntime {info['onnxruntime']}, "
           f"Python {info['python']}")
     print(f"load average before: {load()}")
-    print(f"command: python tools/bench_policy.py {' '.join(sys.argv[1:])}".rstrip())
+    print(f"command: python tools/bench_policy.py {' '.join(argv)}".rstrip())
+
+
+def main_checkpoint(args, reps: int, argv) -> int:
+    print_header(argv)
     start_all = time.perf_counter()
     summary = []
     for threads in args.threads:
@@ -445,7 +445,8 @@ def main_checkpoint(args, reps: int) -> int:
             return 2
         print("\n".join(table))
         print(f"(load average now: {load()})")
-        summary.append(f"- {threads} thread{'s' if threads > 1 else ''}: auto TP-10 "
+        method = last["policies"]["auto"].method
+        summary.append(f"- {threads} thread{'s' if threads > 1 else ''}: auto, {method} at 10 NFE "
                        f"{last['medians'][(10, 'auto')]:.1f} ms median")
         print(f"\nWhere the auto step's time goes (10 NFE, {threads} thread(s))\n")
         print("\n".join(profile_fastest(last["policies"]["auto"], last["stream"], 10, reps)))

@@ -43,6 +43,10 @@ rows:
      note: "below the 90 % target (cameras-only, what the real cell has): 2 seeds x 30 (20, 14); tool pose from the encoders, hand snapped to the button's levels; failures: hands that never open, set-downs 3-5.5 cm off; before the tool pose 4/30",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
      reproduce: "`tools/demo.py --config docs/results/cameras/place_cam_tool.yaml` (seed 1: `training: {seed: 1}`)"}
+  - {task: place, spec: cell_sim, method: CFM, nfe: 10, path: lockstep, successes: 6, episodes: 30,
+     note: "Table 1 with cameras, one seed: the same network, data, steps and seed as TP's 20/30; grasps 12/30",
+     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
+     reproduce: "`tools/train.py --config <the camera run>/train_config.yaml --method cfm` (docs/results.md, third camera session)"}
   - {task: place, spec: cell_sim, method: TP one-step student, nfe: 1, path: lockstep, successes: 20, episodes: 30,
      note: "below the 80 % target: the student of the seed-0 camera policy reaches its teacher (20/30 at 10 NFE); the plain policy at 1 NFE 0/30; on-policy distillation, 2 rounds",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256 + 2 x 300 steps",

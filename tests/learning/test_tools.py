@@ -102,6 +102,6 @@ def test_bench_policy_times_a_trained_checkpoint_on_its_own_cell(tmp_path, learn
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")[1:]]
         assert len(cells) == 3 and all(float(c.split(" / ")[0]) > 0 for c in cells)
-    assert any(line.startswith("- 1 thread: auto TP-10 ") for line in lines)
+    assert any(line.startswith("- 1 thread: auto, temporal at 10 NFE ") for line in lines)
     bad = run_tool(TOOLS / "bench_policy.py", "--ckpt", tmp_path / "nothing", "--threads", "1")
     assert bad.returncode != 0 and "nothing" in bad.stderr

@@ -489,29 +489,25 @@ def write_report(job, command: str | None = None) -> Path:
     return path
 
 
-def _tree_bytes(path: Path) -> tuple[int, int]:
-    """(bytes, files) of the regular files under `path` (0, 0 where it does not exist)."""
+def _tree_bytes(path: Path) -> int:
+    """Bytes of the regular files under `path` (0 where it does not exist)."""
     if path.is_file():
-        return path.stat().st_size, 1
-    total = count = 0
-    for f in path.rglob("*") if path.is_dir() else ():
-        if f.is_file() and not f.is_symlink():
-            total += f.stat().st_size
-            count += 1
-    return total, count
+        return path.stat().st_size
+    files = path.rglob("*") if path.is_dir() else ()
+    return sum(f.stat().st_size for f in files if f.is_file() and not f.is_symlink())
 
 
 def disk_usage(out: Path) -> list[str]:
     """What the job keeps on disk, per folder: the bags (and per demo), the dataset, the training runs."""
     parts = []
-    bags, _ = _tree_bytes(out / "demos")
+    bags = _tree_bytes(out / "demos")
     if bags:
         demos = sum(1 for d in (out / "demos").glob("demo_*") if d.is_dir())
         per = f", {bags / demos / 1e6:.1f} MB per demo" if demos else ""
         parts.append(f"bags `demos/` {bags / 1e6:.1f} MB ({demos} demos{per})")
     folders = (("data", "dataset `data/`"), ("train", "checkpoints `train/`"), ("eval", "evaluations `eval/`"))
     for name, label in folders:
-        size, _ = _tree_bytes(out / name)
+        size = _tree_bytes(out / name)
         if size:
             parts.append(f"{label} {size / 1e6:.1f} MB")
     return parts
