@@ -104,4 +104,5 @@ def test_bench_policy_times_a_trained_checkpoint_on_its_own_cell(tmp_path, learn
         assert len(cells) == 3 and all(float(c.split(" / ")[0]) > 0 for c in cells)
     assert any(line.startswith("- 1 thread: auto, temporal at 10 NFE ") for line in lines)
     bad = run_tool(TOOLS / "bench_policy.py", "--ckpt", tmp_path / "nothing", "--threads", "1")
-    assert bad.returncode != 0 and "nothing" in bad.stderr
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert f"bench_policy.py: {tmp_path / 'nothing'}: checkpoint does not exist" in bad.stderr

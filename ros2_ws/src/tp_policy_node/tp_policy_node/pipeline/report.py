@@ -489,12 +489,9 @@ def write_report(job, command: str | None = None) -> Path:
     return path
 
 
-def _tree_bytes(path: Path) -> int:
-    """Bytes of the regular files under `path` (0 where it does not exist)."""
-    if path.is_file():
-        return path.stat().st_size
-    files = path.rglob("*") if path.is_dir() else ()
-    return sum(f.stat().st_size for f in files if f.is_file() and not f.is_symlink())
+def _tree_bytes(folder: Path) -> int:
+    """Bytes of the regular files under `folder` (0 where it does not exist)."""
+    return sum(f.stat().st_size for f in folder.rglob("*") if f.is_file() and not f.is_symlink())
 
 
 def disk_usage(out: Path) -> list[str]:
