@@ -47,10 +47,10 @@ rows:
      note: "Table 1 with cameras, one seed: the same network, data, steps and seed as TP's 20/30; grasps 12/30",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
      reproduce: "`tools/train.py --config <the camera run>/train_config.yaml --method cfm` (docs/results.md, third camera session)"}
-  - {task: place, spec: cell_sim, method: TP one-step student, nfe: 1, path: lockstep, successes: 20, episodes: 30,
-     note: "below the 80 % target: the student of the seed-0 camera policy reaches its teacher (20/30 at 10 NFE); the plain policy at 1 NFE 0/30; on-policy distillation, 2 rounds",
-     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256 + 2 x 300 steps",
-     reproduce: "`tools/distill_on_policy.py --teacher <the camera run> ...` (docs/results.md, third camera session)"}
+  - {task: place, spec: cell_sim, method: TP one-step student, nfe: 1, path: lockstep, successes: 22, episodes: 30,
+     note: "below the 80 % target, one seed: the student of the 6000-step seed-0 camera policy (24/30 at 10 NFE); failures: 8 hands that never let go; the 3000-step teacher's student 20/30",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 256 + 2 x 300 steps",
+     reproduce: "`tools/distill_on_policy.py --teacher <the camera run> ...` (docs/results.md, fourth camera session)"}
   - {task: place, spec: cell_sim, method: TP, nfe: 10, path: over ROS, successes: 8, episodes: 10,
      note: "the seed-0 camera checkpoint (6/10 lockstep on the same scenes): sim_cell renders JPEG topics, the policy node decodes them; delivery delay median 28-30 ms",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
