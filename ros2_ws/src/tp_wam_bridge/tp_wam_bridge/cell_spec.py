@@ -26,7 +26,9 @@ from tp_wam_bridge.config_io import ConfigError, from_dict, read_mapping, to_dic
 
 # Where a state or low-dim conditioning field is read from.
 #   follower / leader / hand: a sensor_msgs/JointState stream (fields position, velocity, effort)
-#   hand_command_applied: tp_msgs/HandCommand as applied by the bridge (field velocity = [spread, grasp])
+#   hand_command_applied: tp_msgs/HandCommand as applied by the bridge (field velocity = [spread, grasp]; field
+#          held = the same with every zero replaced by the last nonzero command before it: the button's last
+#          press held, a level rather than a pulse; tp_policy_node.data.resampler.held_command)
 #   scene: the simulated cell's true scene state (privileged: object poses no real cell measures), a
 #          sensor_msgs/JointState whose `position` holds the values of SCENE_STATE_NAMES
 #   follower_tool: the follower's tool frame computed from its joint encoders by forward kinematics
@@ -145,7 +147,7 @@ class FieldSpec:
 
     key: str  # the dataset's obs key, e.g. follower_joint_pos
     source: Source
-    field: Literal["position", "velocity", "effort"] = "position"
+    field: Literal["position", "velocity", "effort", "held"] = "position"  # held: hand_command_applied only
     joints: tuple[str, ...] = ()  # subset of the source's joints, in order; empty = all of them
 
 
@@ -329,8 +331,12 @@ class CellSpec:
                 available = self.source_joints(f.source)
                 if f.source == "scene" and f.field != "position":
                     raise ConfigError(f"{group}[{i}].field", "the scene state only has field 'position'")
-                if f.source == "hand_command_applied" and f.field != "velocity":
-                    raise ConfigError(f"{group}[{i}].field", "hand_command_applied only has field 'velocity'")
+                if f.source == "hand_command_applied" and f.field not in ("velocity", "held"):
+                    raise ConfigError(f"{group}[{i}].field", "hand_command_applied has fields 'velocity' (as "
+                                      "applied) and 'held' (the last nonzero command, held)")
+                if f.field == "held" and f.source != "hand_command_applied":
+                    raise ConfigError(f"{group}[{i}].field", f"field 'held' is the hand command's only (source "
+                                      f"hand_command_applied), not {f.source!r}'s")
                 if f.source == "follower_tool" and (group == "state" or f.field != "position"):
                     raise ConfigError(f"{group}[{i}]", "follower_tool (the tool pose from the follower's encoders) "
                                       "is conditioning only (conditioning.low_dim) and has field 'position' only")
@@ -370,6 +376,10 @@ class CellSpec:
         problems = []
         if self.state_names != other.state_names:
             problems.append(f"state columns {list(self.state_names)} != {list(other.state_names)}")
+        reads_a = [f"{f.source}.{f.field}" for f in self.state]
+        reads_b = [f"{f.source}.{f.field}" for f in other.state]
+        if reads_a != reads_b:  # same column names, different meaning (the hand command as applied or held)
+            problems.append(f"state fields {reads_a} != {reads_b}")
         if self.conditioning.cameras != other.conditioning.cameras:
             problems.append(f"cameras {list(self.conditioning.cameras)} != {list(other.conditioning.cameras)}")
         for a, b in zip(self.policy_cameras, other.policy_cameras):

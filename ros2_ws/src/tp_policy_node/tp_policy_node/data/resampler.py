@@ -49,6 +49,22 @@ JOINT_SOURCES = ("follower", "leader", "hand", "scene")  # "scene": the sim's pr
 HAND_COMMAND = "hand_command_applied"
 TOOL = "follower_tool"
 _FIELDS = ("position", "velocity", "effort")
+_HAND_COMMAND_FIELDS = ("velocity", "held")
+
+
+def held_command(command: np.ndarray, held_before: np.ndarray) -> np.ndarray:
+    """The hand command as a held button: each column's last nonzero value (`held_before` where it is 0).
+
+    An operator presses close, the hand closes and stops on the mug, the command goes back to 0; later open, and
+    0 again. As an action that is a pulse, and where the demos differ in when the button was pressed, a
+    regression toward their mean (a flow from a point source at one observation) blurs the pulse into a low bump
+    that never reaches the press's level: measured on cameras-only `place`, chunks held -0.3..-0.7 rad/s where
+    the press was -1.5, snapping kept them at 0 and the hand never let go (docs/results.md). Held, the command is
+    a step (0 -> close -> open), whose mean over the press times still crosses the midpoint between two levels,
+    at the median press, as a gripper's open/close action does in Robomimic and Diffusion Policy. A policy on
+    this field commands the level in every row; the hand stalls on the object or at its range as under a press.
+    """
+    return np.where(command != 0.0, command, held_before)
 # A tick within this fraction of a period of a time counts as that time's tick (float stamps at epoch).
 _TICK_SNAP = 1e-4
 
@@ -254,6 +270,7 @@ class _SeriesInput(_Input):
         self.mode = mode  # 'interpolate' or 'asof'
         self.tolerance_s = tolerance_s
         self.breaks = breaks  # a gap between two ticks longer than the tolerance breaks the row sequence
+        self.held: np.ndarray | None = None  # the hand command's latch (held_command); None for other streams
 
     def newest(self) -> float | None:
         return self.series.newest
@@ -406,8 +423,10 @@ class Resampler:
         for src, fields in needed.items():
             n = len(self.spec.source_joints(src))
             if src == HAND_COMMAND:
-                self._source_fields[src] = ["velocity"]
-                inp = _SeriesInput(src, self.spec.hand.applied_topic, n, "asof", o.max_hand_staleness_s, False)
+                self._source_fields[src] = [x for x in _HAND_COMMAND_FIELDS if x in fields]
+                inp = _SeriesInput(src, self.spec.hand.applied_topic, n * len(self._source_fields[src]), "asof",
+                                   o.max_hand_staleness_s, False)
+                inp.held = np.zeros(n)  # no button pressed yet
             else:
                 ordered = [x for x in _FIELDS if x in fields]
                 self._source_fields[src] = ordered
@@ -569,7 +588,9 @@ class Resampler:
         if problem is not None:
             return Rejected(inp.name, inp.topic, t, problem[0], problem[1])
         self._accept(inp, t)
-        inp.series.append(np.array([t]), value.reshape(1, -1))
+        inp.held = held_command(value, inp.held)
+        row = np.concatenate([{"velocity": value, "held": inp.held}[f] for f in self._source_fields[HAND_COMMAND]])
+        inp.series.append(np.array([t]), row.reshape(1, -1))
         inp.series.prune(t - self.retention_s)
         return None
 
@@ -600,8 +621,14 @@ class Resampler:
             inp.first_s = t
 
     def reset(self) -> None:
-        """Forget every buffered message (e.g. after a mode change the history must not reach across)."""
+        """Forget every buffered message (e.g. after a mode change the history must not reach across).
+
+        The hand command's latch (held_command) is kept: the last press still holds the hand where it is."""
+        hand = self._inputs.get(HAND_COMMAND)
+        held = None if hand is None else hand.held
         self.__init__(self.spec, self.max_reorder_s, self.retention_s)
+        if held is not None:
+            self._inputs[HAND_COMMAND].held = held
 
     # ------------------------------------------------------------------------------------- rows
     def row(self, tick: int, images: bool = True) -> GridRow | NotReady:
