@@ -157,17 +157,28 @@ def test_policy_publishes_chunks_from_recorded_inputs(recorded, ckpt, ros_contex
 @pytest.fixture(scope="module")
 def recorded_jpeg(tmp_path_factory, tiny_checkpoint):
     """The cameras-only main job's cell (cell_sim with both cameras as JPEG on `.../compressed`, the tool pose from
-    the follower's joints in the conditioning) and a checkpoint
-    with the cpu preset's keypoint encoder on its policy images (front region 108x72, wrist 64x48)."""
+    the follower's joints in the conditioning, the hand command held: place_cam_held.yaml's) and a checkpoint
+    with the cpu preset's keypoint encoder on its policy images (front region 108x72, wrist 64x48). The bag's
+    applied hand command is two button presses with zeros between (close 0.6-0.9 s, open 1.5-1.7 s), so the
+    held state differs from the applied one on most ticks."""
     from pathlib import Path
 
-    from tp_policy_node.data.synthetic_bags import SyntheticBagOptions, write_synthetic_bag
+    from tp_policy_node.data.synthetic_bags import SyntheticBagOptions, replace_fields, write_synthetic_bag
     from tp_wam_bridge.cell_spec import load_cell_spec
 
-    spec = load_cell_spec(Path(__file__).resolve().parents[2] / "docs/results/cameras/cell_sim_jpeg_tool.yaml")
+    spec = load_cell_spec(Path(__file__).resolve().parents[2] / "docs/results/cameras/cell_sim_jpeg_tool_held.yaml")
     assert {c.transport for c in spec.cameras} == {"compressed"}
+    assert [f.field for f in spec.state if f.source == "hand_command_applied"] == ["held"]
     root = tmp_path_factory.mktemp("policy_node_jpeg")
-    bag = write_synthetic_bag(root / "demo", spec, SyntheticBagOptions(duration_s=2.5, t0_s=T0))
+
+    def presses(topic, i, stamp, msg):
+        if topic != spec.hand.applied_topic:
+            return msg
+        tau = stamp - T0
+        grasp = 1.2 if 0.6 <= tau < 0.9 else -1.5 if 1.5 <= tau < 1.7 else 0.0
+        return replace_fields(msg, spread_velocity_rad_s=0.0, grasp_velocity_rad_s=grasp)
+
+    bag = write_synthetic_bag(root / "demo", spec, SyntheticBagOptions(duration_s=2.5, t0_s=T0), presses)
     return spec, bag, tiny_checkpoint(root / "ckpt", spec, trunk="conv"), root
 
 
@@ -246,6 +257,11 @@ def test_camera_checkpoint_on_compressed_topics_sees_what_the_converter_wrote(re
             np.testing.assert_allclose(c.positions, policy.act(got, nfe=2, sampler="ode").positions, rtol=0, atol=2e-6)
         compared += 1
     assert compared >= 15, (compared, [c.stamp_s - T0 for c in live], demo.timestamps_s[:3] - T0)
+    held = demo.state([f.key for f in spec.state])[:, -1]
+    tau = np.asarray(demo.timestamps_s) - T0
+    between = (tau > 1.0) & (tau < 1.4)  # the applied command is 0 here, the close press is held
+    assert between.sum() >= 3 and np.all(held[between] == np.float32(1.2)), (tau, held)
+    assert np.all(held[tau > 1.8] == np.float32(-1.5))
 
 
 def test_no_rclpy_internal_attribute_is_overwritten(recorded, ckpt, ros_context, spinner):
