@@ -39,10 +39,10 @@ rows:
      note: "hung; grasped 41/60; 2 seeds x 30; world-frame scene state, plain demos (the same at 12000 steps)",
      date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
      reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_s0.yaml` (s1)"}
-  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 43, episodes: 60,
-     note: "below the 90 % target (cameras-only, what the real cell has): 2 seeds x 30 (24, 19); 6000 steps: the set-downs land, every failure but one is a hand that never opens; 3000 steps 34/60; on scenes 100030-100059 23 + 16",
+  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 58, episodes: 60,
+     note: "cameras-only (what the real cell has), the hand command held (the last press, a step): ONE training seed on 100000-100059 (29 + 29), the target needs two; no hover, 2 set-downs off; the applied pulse placed 47/60 for this seed (43/60 over 2 seeds on 100000-100029); at 3000 steps the 42-minute main job placed 15/30",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 256",
-     reproduce: "`tools/demo.py --config docs/results/cameras/place_cam_6k.yaml` (seed 1: `training: {seed: 1}`)"}
+     reproduce: "`tools/demo.py --config docs/results/cameras/place_cam_held.yaml`"}
   - {task: place, spec: cell_sim, method: CFM, nfe: 10, path: lockstep, successes: 6, episodes: 30,
      note: "Table 1 with cameras, one seed: the same network, data, steps and seed as TP's 20/30; grasps 12/30",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",

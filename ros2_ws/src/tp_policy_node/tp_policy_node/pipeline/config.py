@@ -192,9 +192,10 @@ class MainJobConfig:
     name: str = "full"
     # The cell spec of demos, dataset, training and evaluation: `cell_sim` (cameras, what the real cell has) or
     # `cell_sim_privileged` (the simulator's true scene state, no cameras; every report says "privileged").
-    # The default is privileged: at this budget the cameras-only policy does not reach the target on any rung
-    # (docs/results.md "Learning at the CPU budget"), so the main job shows the learner on the state the cameras
-    # would have to recover, and says so in every report; `spec: cell_sim` runs the cameras-only policy.
+    # The default is privileged: the cameras-only policy meets the `place` target for one training seed so far
+    # (docs/results/cameras/place_cam_held.yaml, ~70 minutes; docs/results.md), so the main job shows the learner on
+    # the state the cameras would have to recover, and says so in every report; `spec: cell_sim` or that recipe
+    # runs the cameras-only policy.
     spec: str = "cell_sim_privileged"
     # The simulated cell of the demos and of every evaluation (task, scene region, dynamics, cameras); a YAML names
     # only what differs, e.g. `sim: {task: lift}` or `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
