@@ -65,6 +65,8 @@ def held_command(command: np.ndarray, held_before: np.ndarray) -> np.ndarray:
     this field commands the level in every row; the hand stalls on the object or at its range as under a press.
     """
     return np.where(command != 0.0, command, held_before)
+
+
 # A tick within this fraction of a period of a time counts as that time's tick (float stamps at epoch).
 _TICK_SNAP = 1e-4
 
