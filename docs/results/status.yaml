@@ -40,7 +40,7 @@ rows:
      date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
      reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_s0.yaml` (s1)"}
   - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 58, episodes: 60,
-     note: "cameras-only (what the real cell has), the hand command held (the last press, a step): ONE training seed on 100000-100059 (29 + 29), the target needs two; no hover, 2 set-downs off; the applied pulse placed 47/60 for this seed (43/60 over 2 seeds on 100000-100029); at 3000 steps the 42-minute main job placed 15/30",
+     note: "cameras-only (what the real cell has), the hand command held (the last press, a step): 2 training seeds x 30 on 100000-100029 (29, 29; seed 0 also 29/30 on 100030-100059); no hover; the applied pulse placed 47/60 for this seed (43/60 over 2 seeds on 100000-100029); at 3000 steps the 42-minute main job placed 15/30",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 256",
      reproduce: "`tools/demo.py --config docs/results/cameras/place_cam_held.yaml`"}
   - {task: place, spec: cell_sim, method: CFM, nfe: 10, path: lockstep, successes: 6, episodes: 30,
