@@ -152,3 +152,23 @@ def test_the_jpeg_camera_spec_of_the_camera_jobs_is_cell_sim_but_for_the_transpo
     raw = dataclasses.replace(jpeg, cameras=tuple(dataclasses.replace(c, transport="raw", topic=s.topic)
                                                   for c, s in zip(jpeg.cameras, sim.cameras)))
     assert raw == sim and sim.mismatch(jpeg) == []
+
+
+def test_the_built_in_camera_job_spec_is_cell_sim_with_jpeg_and_the_held_hand_command():
+    """cell_sim_jpeg_held (the main job's default cell) is cell_sim but for the cameras' transport and topic and
+    the state's hand command field (`held`, the last press): a checkpoint on it refuses cell_sim, naming the field,
+    and the policy's columns and cameras are the same."""
+    import dataclasses
+
+    held = load_cell_spec("cell_sim_jpeg_held")
+    sim = load_cell_spec("cell_sim")
+    assert [c.transport for c in held.cameras] == ["compressed", "compressed"]
+    assert [c.topic for c in held.cameras] == [f"{c.topic}/compressed" for c in sim.cameras]
+    assert [(f.source, f.field) for f in held.state] == [("follower", "position"), ("hand_command_applied", "held")]
+    assert held.state_names == sim.state_names and held.conditioning == sim.conditioning
+    problems = sim.mismatch(held)
+    assert len(problems) == 1 and "hand_command_applied.held" in problems[0], problems
+    as_sim = dataclasses.replace(
+        held, state=sim.state,
+        cameras=tuple(dataclasses.replace(c, transport="raw", topic=s.topic) for c, s in zip(held.cameras, sim.cameras)))
+    assert as_sim == sim

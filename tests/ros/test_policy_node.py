@@ -161,12 +161,10 @@ def recorded_jpeg(tmp_path_factory, tiny_checkpoint):
     with the cpu preset's keypoint encoder on its policy images (front region 108x72, wrist 64x48). The bag's
     applied hand command is two button presses with zeros between (close 0.6-0.9 s, open 1.5-1.7 s), so the
     held state differs from the applied one on most ticks."""
-    from pathlib import Path
-
     from tp_policy_node.data.synthetic_bags import SyntheticBagOptions, replace_fields, write_synthetic_bag
     from tp_wam_bridge.cell_spec import load_cell_spec
 
-    spec = load_cell_spec(Path(__file__).resolve().parents[2] / "docs/results/cameras/cell_sim_jpeg_tool_held.yaml")
+    spec = load_cell_spec("cell_sim_jpeg_held")
     assert {c.transport for c in spec.cameras} == {"compressed"}
     assert [f.field for f in spec.state if f.source == "hand_command_applied"] == ["held"]
     root = tmp_path_factory.mktemp("policy_node_jpeg")

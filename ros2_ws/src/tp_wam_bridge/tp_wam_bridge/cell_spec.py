@@ -1,8 +1,9 @@
 """The cell spec: one YAML file naming topics, joints, rates, image sizes, the state layout and the windows.
 
 Recorder, converter, trainer, policy node and bridge all read it; datasets and checkpoints carry a copy.
-Four ship with the package: `cell_real.yaml` (the lab's WAM cell), `cell_sim.yaml` (the simulated cell,
-same topics, plus the simulator's true scene state on its own topic) and `cell_sim_privileged.yaml` (the
+Five ship with the package: `cell_real.yaml` (the lab's WAM cell), `cell_sim.yaml` (the simulated cell,
+same topics, plus the simulator's true scene state on its own topic), `cell_sim_jpeg_held.yaml` (cell_sim with
+the cameras as JPEG and the hand command held: the main job's cameras-only cell), `cell_sim_privileged.yaml` (the
 simulated cell observed through that *privileged* scene state instead of cameras, as Robomimic's low_dim
 datasets; no real cell has it), and `cell_sim_privileged_relative.yaml` (that scene state with its values relative
 to the hand, the coaster and the peg). Load with `load_cell_spec(path_or_name)`; every inconsistency is a
@@ -419,7 +420,7 @@ def _check_unique(values, key: str) -> None:
         seen.add(v)
 
 
-BUILTIN_SPECS = ("cell_sim", "cell_real", "cell_sim_privileged", "cell_sim_privileged_relative")
+BUILTIN_SPECS = ("cell_sim", "cell_sim_jpeg_held", "cell_real", "cell_sim_privileged", "cell_sim_privileged_relative")
 
 
 def builtin_spec_path(name: str) -> Path:

@@ -1,7 +1,13 @@
-# The camera jobs' cell: the built-in cell_sim (front + wrist + joint history + hand + the tool pose from the
-# follower's encoders) with the cameras recorded as JPEG (sensor_msgs/CompressedImage, quality 90): ~20x smaller
-# bags than raw (docs/results.md, cameras). Everything else as cell_sim (tests/test_cell_spec.py checks it).
-# This variant: the state's hand command is the held one (the last press, a level), not the applied pulse.
+# The cameras-only policy's cell, what the main job (`make demo`) records and trains on by default: cell_sim (front
+# + wrist + joint history + hand + the tool pose from the follower's encoders) with two differences.
+# - The cameras are recorded as JPEG (sensor_msgs/CompressedImage, quality 90, `<topic>/compressed` as
+#   image_transport names it): 16.8 MB of bags per 14 s demo, where the raw 320x240 pair is ~200 MB; the
+#   conversion decodes them at >= 50x real time (docs/benchmarks.md).
+# - The state's hand command is the held one (the last press, a step 0 -> close -> open; held_command in
+#   tp_policy_node.data.resampler), not the applied pulse: on the pulse, chunks averaged the open press away and the
+#   hand hovered, closed, over the coaster (docs/results.md, fifth camera session).
+# Everything else as cell_sim (tests/test_cell_spec.py checks it). Measured with it: cameras-only `place` 58/60 for
+# each of two training seeds (docs/results.md).
 # The simulated WAM cell (tp_wam_bridge.sim): same topics and layout as the real cell, so bags,
 # datasets and checkpoints move between the two unchanged.
 name: wam_mug_hang_sim
