@@ -42,9 +42,10 @@ from tp_policy_node.evaluation.over_ros import (
 )
 from tp_policy_node.evaluation.runner import checkpoint_sim_spec, episodes_report
 from tp_policy_node.evaluation.seeds import HeldOutError, check_held_out, checkpoint_demo_seeds
+from tp_policy_node.serve.checkpoint_spec import spec_argument
 from tp_policy_node.serve.params import DEPLOYED_BACKEND
-from tp_wam_bridge.cell_spec import BUILTIN_SPECS, load_cell_spec
-from tp_wam_bridge.config_io import ConfigError, save_json, save_yaml
+from tp_wam_bridge.cell_spec import load_cell_spec
+from tp_wam_bridge.config_io import ConfigError, save_json
 from tp_wam_bridge.control.config import load_bridge_config
 from tp_wam_bridge.sim.config import SimCellConfig, load_sim_config, with_task
 
@@ -73,17 +74,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", required=True, help="output folder: eval.json, logs/")
     p.add_argument("--allow-demo-seeds", action="store_true", help="evaluate on training scenes anyway")
     return p.parse_args(argv)
-
-
-def _spec_argument(spec, out: Path) -> str:
-    """What the launch's `spec:=` takes: the built-in spec this one is, else a YAML of it written into `out`."""
-    for name in BUILTIN_SPECS:
-        builtin = load_cell_spec(name)
-        if builtin.name == spec.name and not spec.mismatch(builtin):
-            return name
-    path = out / "cell_spec.yaml"
-    save_yaml(spec, path)
-    return str(path)
 
 
 def plan(args) -> tuple[LaunchSettings, list[tuple[int, str]], dict, EvalConfig, object]:
@@ -118,7 +108,7 @@ def plan(args) -> tuple[LaunchSettings, list[tuple[int, str]], dict, EvalConfig,
         record = {"path": str(args.ckpt), "method": (meta.get("method") or {}).get("name"), "step": meta.get("step"),
                   "backend": args.backend, "task": task, "cell_spec": spec.name,
                   "observation": spec.observation_kind, "execute_steps": meta["layout"]["windows"]["execute"]}
-    settings = LaunchSettings(spec=args.spec or _spec_argument(spec, Path(args.out)), task=task or "",
+    settings = LaunchSettings(spec=args.spec or spec_argument(spec, Path(args.out)), task=task or "",
                               ckpt=args.ckpt or "",
                               nfe=args.nfe, backend=args.backend, replan=args.replan,
                               cameras=bool(spec.policy_cameras), real_time_factor=args.real_time_factor,

@@ -57,3 +57,9 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint_writer():
+    """write_tiny_checkpoint(path, spec) -> checkpoint dir, for a test that needs a checkpoint of another spec."""
+    return write_tiny_checkpoint

@@ -139,3 +139,55 @@ def test_a_failed_launch_leaves_no_process_behind(bad, tmp_path, ros_process):
     out = launch_proc.output()
     assert "process has died" in out and "shutting down launched system" in out, out[-3000:]
     assert code is not None
+
+
+def test_the_launch_spec_is_spec_arg_else_the_checkpoints_else_cell_sim(tmp_path, tiny_checkpoint):
+    """LaunchCellSpec (cell_launch_actions.py), as `ros2 launch` performs it: `spec:=` wins; without it a checkpoint
+    runs on its own spec (the installed `checkpoint_spec` executable); without either, cell_sim."""
+    import sys
+
+    from launch import LaunchContext
+
+    from tp_wam_bridge.cell_spec import load_cell_spec
+
+    sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "tp_wam_bridge" / "launch"))
+    from cell_launch_actions import LaunchCellSpec
+
+    ckpt = tiny_checkpoint(tmp_path / "held", load_cell_spec("cell_sim_jpeg_held"), trunk="conv")
+
+    def perform(**args):
+        context = LaunchContext()
+        context.launch_configurations.update({"spec": "", "ckpt": "", **args})
+        return LaunchCellSpec().perform(context)
+
+    assert perform() == "cell_sim"
+    assert perform(spec="cell_sim_privileged", ckpt=str(ckpt)) == "cell_sim_privileged"
+    assert perform(ckpt=str(ckpt)) == "cell_sim_jpeg_held"
+    with pytest.raises(RuntimeError, match="does not exist"):
+        perform(ckpt=str(tmp_path / "nowhere"))
+
+
+def test_a_camera_checkpoint_launches_on_its_own_spec_without_a_spec_argument(tmp_path, ros_process, waiter,
+                                                                             ros2_cli, tiny_checkpoint):
+    """`ros2 launch tp_wam_bridge sim_cell.launch.py ckpt:=<a checkpoint of cell_sim_jpeg_held>` (what the main job
+    trains), no spec:=: the simulator renders the JPEG topics the checkpoint was trained on, the policy node
+    configures on its spec (cell_sim, the old default, refuses its held hand command), goes active and publishes
+    chunks from the rendered cameras."""
+    import os
+
+    from tp_wam_bridge.cell_spec import load_cell_spec
+
+    ckpt = tiny_checkpoint(tmp_path / "held", load_cell_spec("cell_sim_jpeg_held"), trunk="conv")
+    port = 15700 + os.getpid() % 100
+    launch_proc = ros_process(["ros2", "launch", "tp_wam_bridge", "sim_cell.launch.py", f"ckpt:={ckpt}",
+                               f"port:={port}", "use_sim_time:=true", "real_time_factor:=0.5"], "launch")
+    assert waiter(lambda: "active: ticking" in launch_proc.output(), 240.0, period_s=0.5), \
+        launch_proc.output()[-4000:]
+    topics = ros2_cli("topic", "list", "--no-daemon", timeout_s=60).stdout.split()
+    assert {"/cameras/front/image_raw/compressed", "/cameras/wrist/image_raw/compressed"} <= set(topics), topics
+    assert "/cameras/front/image_raw" not in topics
+    chunk = ros2_cli("topic", "echo", "--no-daemon", "--once", "/tp/action_chunk", timeout_s=120)
+    assert chunk.returncode == 0 and chunk.stdout.strip(), chunk.stderr[-2000:] + launch_proc.output()[-3000:]
+    assert launch_proc.stop(60.0) == 0, launch_proc.output()[-4000:]
+    out = launch_proc.output()
+    assert "Traceback" not in out and "refused" not in out, out[-4000:]

@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "policy = tp_policy_node.nodes.policy_node:main",
+            "checkpoint_spec = tp_policy_node.serve.checkpoint_spec:main",
         ],
     },
 )

@@ -1,7 +1,7 @@
 """The simulated WAM cell on ROS: sim_cell (arms, hand, scene, cameras), the bridge, optionally the policy.
 
     ros2 launch tp_wam_bridge sim_cell.launch.py                       # teleop-ready simulated cell
-    ros2 launch tp_wam_bridge sim_cell.launch.py ckpt:=runs/mug/checkpoints/LATEST
+    ros2 launch tp_wam_bridge sim_cell.launch.py ckpt:=runs/demo/train/temporal   # on the checkpoint's own spec
     ros2 launch tp_wam_bridge sim_cell.launch.py use_sim_time:=true real_time_factor:=0.5
     ros2 launch tp_wam_bridge sim_cell.launch.py operator:=ph record:=demos/sim_000
     ros2 launch tp_wam_bridge sim_cell.launch.py task:=place operator:=mh seed:=3
@@ -24,20 +24,24 @@ from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cell_launch_actions import required  # noqa: E402 - beside this file
+from cell_launch_actions import LaunchCellSpec, required  # noqa: E402 - beside this file
 
 # Launch files import only launch, launch_ros and the standard library: `ros2 launch` runs them under ROS's own
 # interpreter, which need not see the project's venv. What needs the cell spec (the recorder's topic list)
-# runs in tp_wam_bridge's `bag_process` executable. A process of the cell that dies ends the whole launch.
+# runs in tp_wam_bridge's `bag_process` executable, and the checkpoint's spec comes from tp_policy_node's
+# `checkpoint_spec` (LaunchCellSpec). A process of the cell that dies ends the whole launch.
 
 
 def generate_launch_description():
     arg = LaunchConfiguration
     string = lambda name: ParameterValue(arg(name), value_type=str)  # noqa: E731 - never YAML-parse paths
+    spec = ParameterValue(LaunchCellSpec(), value_type=str)  # spec:=, else the checkpoint's, else cell_sim
     ckpt_given = IfCondition(PythonExpression(["'", arg("ckpt"), "' != '' or '", arg("replay_demo"), "' != ''"]))
     sim_clock = PythonExpression(["'sim' if '", arg("use_sim_time"), "'.lower() == 'true' else 'wall'"])
     return LaunchDescription([
-        DeclareLaunchArgument("spec", default_value="cell_sim", description="cell spec (built-in name or YAML)"),
+        DeclareLaunchArgument("spec", default_value="",
+                              description="cell spec (built-in name or YAML); '' = the checkpoint's own (ckpt:=), "
+                                          "else cell_sim"),
         DeclareLaunchArgument("seed", default_value="0", description="scene seed (mug and peg placement)"),
         DeclareLaunchArgument("sim_config", default_value="", description="simulated cell YAML ('' = built-in)"),
         DeclareLaunchArgument("task", default_value="",
@@ -66,7 +70,7 @@ def generate_launch_description():
         Node(
             package="tp_wam_bridge", executable="sim_cell", name="sim_cell", output="screen",
             parameters=[{
-                "spec": string("spec"),
+                "spec": spec,
                 "config": string("sim_config"),
                 "seed": ParameterValue(arg("seed"), value_type=int),
                 "task": string("task"),
@@ -80,7 +84,7 @@ def generate_launch_description():
         ),
         Node(
             package="tp_wam_bridge", executable="bridge", name="bridge", output="screen",
-            parameters=[{"spec": string("spec"), "backend": "sim", "config": string("bridge_config"),
+            parameters=[{"spec": spec, "backend": "sim", "config": string("bridge_config"),
                          "sim.port": ParameterValue(arg("port"), value_type=int)}],
             on_exit=required("bridge exited"),
         ),
@@ -88,12 +92,12 @@ def generate_launch_description():
             package="tp_policy_node", executable="policy", name="policy", namespace="", output="screen",
             condition=ckpt_given,
             parameters=[{"ckpt": string("ckpt"), "replay_demo": string("replay_demo"), "device": string("device"),
-                         "spec": string("spec"), "nfe": ParameterValue(arg("nfe"), value_type=int),
+                         "spec": spec, "nfe": ParameterValue(arg("nfe"), value_type=int),
                          "replan": string("replan"), "backend": string("backend"),
                          "threads": ParameterValue(arg("threads"), value_type=int)}],
         ),
         ExecuteProcess(
-            cmd=[ExecutableInPackage("bag_process", "tp_wam_bridge"), "record-demo", "--spec", arg("spec"),
+            cmd=[ExecutableInPackage("bag_process", "tp_wam_bridge"), "record-demo", "--spec", LaunchCellSpec(),
                  "--out", arg("record"), "--use-sim-time", arg("use_sim_time")],
             condition=IfCondition(PythonExpression(["'", arg("record"), "' != ''"])), output="screen",
             on_exit=required("the recorder exited"),

@@ -171,12 +171,13 @@ def summarize(results: list[EpisodeResult], phases: tuple[str, ...] = PHASES) ->
 
 
 def checkpoint_sim_spec(meta: dict) -> CellSpec | str:
-    """The spec to evaluate a checkpoint on when none is given: its own when it reads the simulator's privileged
-    scene state (no other cell can serve it, e.g. cell_sim_privileged), else the simulated cell's (cell_sim)."""
+    """The spec to run a checkpoint on in the simulated cell when none is given: its own when it is a spec of the
+    simulated cell (it declares the simulator's scene stream: cell_sim, cell_sim_jpeg_held with its JPEG cameras
+    and held hand command, the privileged ones), else (a real cell's spec, or none recorded) cell_sim."""
     data = meta.get("cell_spec")
     if data:
         own = CellSpec.from_dict(data, source="policy.json:cell_spec")
-        if own.privileged:
+        if own.scene is not None:
             return own
     return "cell_sim"
 
@@ -221,7 +222,7 @@ def evaluate(
 ) -> dict:
     """Evaluate a checkpoint closed-loop; returns the JSON-able report (also written to out_dir/eval.json).
 
-    spec None: cell_sim, or the checkpoint's own spec when it is privileged (`checkpoint_sim_spec`).
+    spec None: the checkpoint's own spec when it is the simulated cell's, else cell_sim (`checkpoint_sim_spec`).
     Raises CheckpointError for a checkpoint that does not fit the cell and HeldOutError for seeds it saw.
     """
     # The task from policy.json alone, so a checkpoint of another task is refused before any (int8) export is built.
