@@ -1,20 +1,23 @@
 #!/usr/bin/env python3
 """The main job on the simulated cell: demos -> bags -> dataset -> Temporal Policy -> closed-loop evaluation -> report.
 
-    python tools/demo.py                       # the full main job into runs/demo/ (13-16 min on a quiet 2-core machine)
-    python tools/demo.py --baselines           # also CFM and DDPM on the same data (about 10 min more)
+    python tools/demo.py                       # the full main job into runs/demo/ (cameras-only; ~45 min on 2 cores)
+    python tools/demo.py --config docs/results/main_job_privileged.yaml   # the privileged job (~18 min)
+    python tools/demo.py --baselines           # also CFM and DDPM on the same data
     python tools/demo.py --task lift           # another rung of the task ladder (default: place)
     python tools/demo.py --quick --out runs/quick     # CI variant (about 1 min): checks the pipeline, not success
     python tools/demo.py --config my.yaml      # MainJobConfig YAML: only what differs from the full job
     python tools/demo.py --plan                # print the stages that would run, run nothing
 
 Stages (each a tool invocation, side by side on the job's cores): scripted-teleoperator demos written as ROS 2
-bags (tools/sim_demos.py), conversion to the training dataset (tools/convert_bags.py; by default with the
-privileged observation `cell_sim_privileged`: the simulator's true scene state instead of the cameras, said in
-the report; `spec: cell_sim` for the cameras-only policy), training of Temporal Policy with the CPU preset on
-both cores (tools/train.py), closed-loop evaluation at 1, 2, 4 and 10 NFE on held-out scenes (tools/evaluate.py)
-and the demos replayed as the ceiling, then <out>/report/report.md with success vs NFE, the phase reached,
-transport cost and straightness, latency, the loss curve, a contact sheet and videos of a success and a failure.
+bags with both cameras as JPEG (tools/sim_demos.py), conversion to the training dataset (tools/convert_bags.py;
+by default the cameras-only observation `cell_sim_jpeg_held`, what the real cell has: front + wrist camera, joint
+history, hand; `spec: cell_sim_privileged` reads the simulator's true scene state instead, and the report says
+"privileged"), training of Temporal Policy with the CPU preset on both cores (tools/train.py), closed-loop
+evaluation at 10 NFE on held-out scenes (tools/evaluate.py; other NFE and the one-step student are `runs:` and
+`student:` in a YAML) and the demos replayed as the ceiling, then <out>/report/report.md with success vs NFE, the
+phase reached, transport cost and straightness, latency, the loss curve, a contact sheet and videos of a success
+and a failure.
 
 Interrupted? Run the same command again: finished stages are skipped, an interrupted training resumes from its
 newest checkpoint, half-written artifacts are never read. Exit status: 0 done, 1 a stage failed, 2 bad config.

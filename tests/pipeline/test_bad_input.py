@@ -65,9 +65,9 @@ def test_main_job_config_errors_name_the_key():
         MainJobConfig(training=TrainingConfig(methods=("temporal",)), runs=(EvalRun("cfm", 10, 5),)).validate()
     with pytest.raises(ConfigError, match="methods"):
         TrainingConfig(methods=("gan",)).validate()
-    # The default evaluates the one-step student: without a student config that run is refused.
+    # A run of the one-step student without a student config is refused.
     with pytest.raises(ConfigError, match="student"):
-        MainJobConfig(student=None).validate()
+        MainJobConfig(student=None, runs=(EvalRun("temporal", 1, 5, student=True),)).validate()
     with pytest.raises(ConfigError, match="student"):
         EvalRun("cfm", 1, 5, student=True).validate()
 
@@ -154,17 +154,50 @@ def test_the_default_main_job_trains_temporal_policy_and_baselines_come_with_the
 
     cfg = MainJobConfig()
     assert cfg.training.methods == ("temporal",) and {r.method for r in cfg.runs} == {"temporal"}
-    assert {r.nfe for r in cfg.runs} == {1, 2, 4, 10} and cfg.spec == "cell_sim_privileged"
     headline = next(r for r in cfg.runs if r.nfe == 10)
     assert headline.episodes >= 30 and headline.outcome_videos
-    # The 1-NFE target is judged on >= 30 episodes of the plain policy and of its one-step student.
-    assert [(r.series, r.episodes) for r in cfg.runs if r.nfe == 1] == [("temporal", 30), ("temporal_student", 30)]
     both = with_baselines(cfg)
     assert both.training.methods == ("temporal", "cfm", "ddpm")
     assert [r.name for r in both.runs] == [r.name for r in cfg.runs] + [r.name for r in baseline_runs()]
     assert with_baselines(both) == both  # adding them twice changes nothing
     plan = [j.name for j in MainJob(both, tmp_path / "out", echo=lambda _m: None).plan()]
     assert {"train_temporal", "train_cfm", "train_ddpm", "eval_ddpm_nfe100_ddpm"} <= set(plan)
+
+
+def test_the_default_main_job_is_the_cameras_only_policy_and_privileged_is_one_config_away(tmp_path):
+    """Issue 29: `make demo` runs the cameras-only policy (front + wrist JPEG, joint history, hand, the held hand
+    command) with the recipe that placed the mug; docs/results/main_job_privileged.yaml is the privileged job as
+    it was the default (100 demos, 3000 x 256, the student and the NFE sweep), and each stage gets its spec."""
+    import argparse
+    import importlib.util
+    from pathlib import Path
+
+    from tp_policy_node.pipeline.main_job import MainJob
+    from tp_policy_node.pipeline.report import observation_kind
+
+    cfg = MainJobConfig()
+    assert cfg.spec == "cell_sim_jpeg_held" and observation_kind(cfg.spec) == "cameras"
+    assert (cfg.demos.episodes, cfg.training.steps, cfg.training.batch_size) == (250, 6000, 128)
+    assert cfg.training.set == {"policy.inference.snap_levels": True} and cfg.student is None
+    jobs = {j.name: j for j in MainJob(cfg, tmp_path / "cam", echo=lambda _m: None).plan()}
+    assert "--no-cameras" not in jobs["demos"].argv
+    train = jobs["train_temporal"].argv
+    assert train[train.index("--batch-size") + 1] == "128" and "policy.inference.snap_levels=true" in train
+
+    root = Path(__file__).resolve().parents[2]
+    loader = importlib.util.spec_from_file_location("demo_tool", root / "tools" / "demo.py")
+    demo_tool = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(demo_tool)
+    args = argparse.Namespace(quick=False, config=str(root / "docs/results/main_job_privileged.yaml"))
+    priv = demo_tool.load_config(args)
+    assert priv.spec == "cell_sim_privileged" and observation_kind(priv.spec).startswith("privileged")
+    assert (priv.demos.episodes, priv.training.steps, priv.training.batch_size) == (100, 3000, 256)
+    assert priv.training.set == {"policy.inference.snap_levels": False} and priv.student is not None
+    assert {r.nfe for r in priv.runs} == {1, 2, 4, 10}
+    # The 1-NFE target is judged on >= 30 episodes of the plain policy and of its one-step student.
+    assert [(r.series, r.episodes) for r in priv.runs if r.nfe == 1] == [("temporal", 30), ("temporal_student", 30)]
+    jobs = {j.name: j for j in MainJob(priv, tmp_path / "priv", echo=lambda _m: None).plan()}
+    assert "--no-cameras" in jobs["demos"].argv and "student_temporal" in jobs
 
 
 def test_demos_record_the_cameras_only_for_a_policy_that_looks_through_one(tmp_path):

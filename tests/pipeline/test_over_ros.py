@@ -141,7 +141,7 @@ def test_the_main_job_measures_the_headline_over_ros_where_ros_is_sourced(tmp_pa
     assert ros.argv[1].endswith("tools/ros_evaluate.py") and ros.cores == cfg.cores
     args = dict(zip(ros.argv[2::2], ros.argv[3::2]))
     assert args["--ckpt"].endswith("train/temporal") and args["--episodes"] == "20" and args["--nfe"] == "10"
-    assert (args["--backend"], args["--replan"], args["--spec"]) == ("auto", "execute", "cell_sim_privileged")
+    assert (args["--backend"], args["--replan"], args["--spec"]) == ("auto", "execute", "cell_sim_jpeg_held")
     assert args["--out"].endswith("eval/over_ros") and "--sim-config" in args and "--bridge-config" in args
     assert "eval_temporal_nfe10" in ros.deps
     off = main_job.MainJob(MainJobConfig(ros_episodes=0), tmp_path / "c", echo=lambda _m: None)

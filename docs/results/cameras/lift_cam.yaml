@@ -6,7 +6,7 @@ name: lift_cameras
 spec: docs/results/cameras/cell_sim_jpeg_tool.yaml
 sim: {task: lift}
 demos: {episodes: 100}
-training: {steps: 3000, set: {policy.inference.snap_levels: true}}
+training: {steps: 3000, batch_size: 256, set: {policy.inference.snap_levels: true}}
 student: null
 replay_episodes: 0
 ros_episodes: 0

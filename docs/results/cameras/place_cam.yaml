@@ -3,7 +3,7 @@
 name: place_cameras
 spec: docs/results/cameras/cell_sim_jpeg.yaml
 demos: {episodes: 100}
-training: {steps: 3000}
+training: {steps: 3000, batch_size: 256, set: {policy.inference.snap_levels: false}}
 student: null
 replay_episodes: 0
 ros_episodes: 0

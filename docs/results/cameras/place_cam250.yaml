@@ -2,7 +2,7 @@
 name: place_cameras_250
 spec: docs/results/cameras/cell_sim_jpeg.yaml
 demos: {episodes: 250}
-training: {steps: 3000}
+training: {steps: 3000, batch_size: 256, set: {policy.inference.snap_levels: false}}
 student: null
 replay_episodes: 0
 ros_episodes: 0

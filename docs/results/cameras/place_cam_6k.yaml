@@ -7,7 +7,7 @@
 name: place_cameras_6k
 spec: docs/results/cameras/cell_sim_jpeg_tool.yaml
 demos: {episodes: 250}
-training: {steps: 6000, set: {policy.inference.snap_levels: true}}
+training: {steps: 6000, batch_size: 256, set: {policy.inference.snap_levels: true}}
 student: null
 replay_episodes: 0
 ros_episodes: 0

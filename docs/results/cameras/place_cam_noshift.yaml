@@ -2,7 +2,7 @@
 name: place_cameras_noshift
 spec: docs/results/cameras/cell_sim_jpeg.yaml
 demos: {episodes: 100}
-training: {steps: 3000, set: {policy.encoder.shift_px: 0}}
+training: {steps: 3000, batch_size: 256, set: {policy.inference.snap_levels: false, policy.encoder.shift_px: 0}}
 cores: 2
 student: null
 replay_episodes: 0

@@ -1,9 +1,11 @@
 # hang12k.yaml with training seed 1 (same demos and dataset, cp -al)
+spec: cell_sim_privileged
 demos: {episodes: 150}
 training:
   steps: 12000
+  batch_size: 256
   seed: 1
-  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0}
+  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0, policy.inference.snap_levels: false}
 student: null
 replay_episodes: 0
 runs:

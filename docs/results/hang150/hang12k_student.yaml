@@ -1,9 +1,12 @@
 # hang, the paper's real experiment: 150 ph demos, 12000 x 256 (4x the main job), no history augmentation
+spec: cell_sim_privileged
 demos: {episodes: 150}
 training:
   steps: 12000
-  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0}
-
+  batch_size: 256
+  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0, policy.inference.snap_levels: false}
+replay_episodes: 10
+student: {rounds: 2, rollout_episodes: 20, steps: 300}
 runs:
   - {method: temporal, nfe: 10, episodes: 30, outcome_videos: true, contact_sheet: true}
   - {method: temporal, nfe: 1, episodes: 30}

@@ -5,8 +5,9 @@ spec: cell_sim_privileged_relative
 demos: {episodes: 150}
 training:
   steps: 6000
+  batch_size: 256
   seed: 0
-  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0}
+  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0, policy.inference.snap_levels: false}
 student: null
 replay_episodes: 0
 runs:

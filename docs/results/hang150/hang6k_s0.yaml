@@ -1,9 +1,11 @@
 # hang12k.yaml at 6000 steps with training seed 0 (same demos and dataset, cp -al)
+spec: cell_sim_privileged
 demos: {episodes: 150}
 training:
   steps: 6000
+  batch_size: 256
   seed: 0
-  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0}
+  set: {data.history_noise.offset: 0, data.history_noise.jitter: 0, policy.inference.snap_levels: false}
 student: null
 replay_episodes: 0
 runs:

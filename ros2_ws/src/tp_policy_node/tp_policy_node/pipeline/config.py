@@ -161,18 +161,11 @@ class EvalRun:
 
 
 def _default_runs() -> tuple[EvalRun, ...]:
-    # Temporal Policy only (issue 17): its 10-NFE headline on 30 held-out scenes with a video of a success and of a
-    # failure, 1 NFE on 30 for the policy and for its one-step student (the one-step claim), 2 and 4 NFE on fewer.
-    # The baselines come with --baselines.
-    return (
-        EvalRun("temporal", 10, 30, outcome_videos=True, contact_sheet=True),
-        EvalRun("temporal", 1, 30),
-        # Before the 2 and 4 NFE runs: the jobs start in this order, and the student's evaluation is the end of
-        # the job's longest chain (training -> student -> its evaluation).
-        EvalRun("temporal", 1, 30, student=True),
-        EvalRun("temporal", 2, 10),
-        EvalRun("temporal", 4, 10),
-    )
+    # The cameras-only headline (issue 29): Temporal Policy at 10 NFE on 30 held-out scenes with a video of a success
+    # and of a failure and a contact sheet. Other NFE, the one-step student and the baselines are one YAML away
+    # (docs/results/main_job_privileged.yaml has the privileged job's sweep); on two cores each 30-scene camera
+    # evaluation is ~1-3 minutes and the student ~10, which the 45-minute budget does not hold beside this training.
+    return (EvalRun("temporal", 10, 30, outcome_videos=True, contact_sheet=True),)
 
 
 BASELINE_METHODS = ("cfm", "ddpm")
@@ -190,13 +183,12 @@ def baseline_runs() -> tuple[EvalRun, ...]:
 @dataclass(frozen=True)
 class MainJobConfig:
     name: str = "full"
-    # The cell spec of demos, dataset, training and evaluation: `cell_sim` (cameras, what the real cell has) or
-    # `cell_sim_privileged` (the simulator's true scene state, no cameras; every report says "privileged").
-    # The default is privileged: the cameras-only policy meets the `place` target for one training seed so far
-    # (docs/results/cameras/place_cam_held.yaml, ~70 minutes; docs/results.md), so the main job shows the learner on
-    # the state the cameras would have to recover, and says so in every report; `spec: cell_sim` or that recipe
-    # runs the cameras-only policy.
-    spec: str = "cell_sim_privileged"
+    # The cell spec of demos, dataset, training and evaluation. The default is the cameras-only policy
+    # (`cell_sim_jpeg_held`: front + wrist camera recorded as JPEG, joint history, hand, the tool pose from the
+    # encoders, the hand command held), what the real cell has; it met the `place` target on 2026-12-25 (58/60 for
+    # each of two training seeds, docs/results.md). `cell_sim_privileged` (the simulator's true scene state, no
+    # cameras) is one YAML away: docs/results/main_job_privileged.yaml; every report names the observation.
+    spec: str = "cell_sim_jpeg_held"
     # The simulated cell of the demos and of every evaluation (task, scene region, dynamics, cameras); a YAML names
     # only what differs, e.g. `sim: {task: lift}` or `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
     sim: SimCellConfig = field(default_factory=lambda: SimCellConfig(task="place"))
@@ -204,14 +196,19 @@ class MainJobConfig:
     # limits); the default is the lab's policy-execution law of the shipped bridge config, e.g. a YAML
     # `executor: {kp: [750, 1000, 400, 200, 10, 10, 2.5]}` evaluates with the teleop follower's stiffness.
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
-    demos: DemosConfig = field(default_factory=DemosConfig)
-    training: TrainingConfig = field(default_factory=TrainingConfig)
+    # 250 demos (225 to train on): the camera policy needs the scenes' spread (docs/results.md, camera sessions).
+    demos: DemosConfig = field(default_factory=lambda: DemosConfig(episodes=250))
+    # 6000 steps of 128 with the hand snapped to the button's levels: the camera recipe that fits 45 minutes
+    # (docs/results/cameras/place_cam_held_b128.yaml). A YAML's `training:` is merged onto this one key by key.
+    training: TrainingConfig = field(default_factory=lambda: TrainingConfig(
+        steps=6000, batch_size=128, set={"policy.inference.snap_levels": True}))
     # The evaluations run the backend the policy node runs by default (`auto`: int8 where it passes the accuracy
     # gate, else onnx fp32), so the report measures what `ros2 run tp_policy_node policy` deploys.
     eval: EvalConfig = field(default_factory=lambda: EvalConfig(latency="cpu", max_episode_s=25.0))
     runs: tuple[EvalRun, ...] = field(default_factory=_default_runs)
-    # The one-step student of the job's Temporal Policy (None: none; the runs with `student: true` need it).
-    student: StudentConfig | None = field(default_factory=StudentConfig)
+    # The one-step student of the job's Temporal Policy (None: none; the runs with `student: true` need it), e.g.
+    # `student: {}` with `runs: [..., {method: temporal, nfe: 1, episodes: 30, student: true}]`.
+    student: StudentConfig | None = None
     cores: int = 2  # jobs run side by side on this many cores (one core each)
     headline: tuple[str, int] = ("temporal", 10)  # the run the report's target refers to
     # The demos themselves replayed as chunks through the bridge on their own scenes (0: skip): the success a
