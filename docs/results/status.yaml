@@ -4,21 +4,21 @@
 rows:
   - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 86, episodes: 90,
      note: "3 training seeds x 30 held-out scenes", date: "2026-12-23", machine: 2-vCPU AMD EPYC,
-     budget: "100 demos, 3000 x 256", reproduce: "`make demo` (seeds 1, 2: `training: {seed: N}`)"}
+     budget: "100 demos, 3000 x 256", reproduce: "`tools/demo.py --config docs/results/main_job_privileged.yaml` (seeds 1, 2: `training: {seed: N}`)"}
   - {task: place, spec: cell_sim_privileged, method: TP one-step student, nfe: 1, path: lockstep, successes: 82,
      episodes: 90, note: "3 seeds x 30; on-policy distillation, 2 rounds", date: "2026-12-23",
-     machine: 2-vCPU AMD EPYC, budget: "+ 2 x 300 steps", reproduce: "`make demo`"}
+     machine: 2-vCPU AMD EPYC, budget: "+ 2 x 300 steps", reproduce: "`tools/demo.py --config docs/results/main_job_privileged.yaml`"}
   - {task: place, spec: cell_sim_privileged, method: TP, nfe: 1, path: lockstep, successes: 45, episodes: 90,
      note: "3 seeds x 30", date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
-     reproduce: "`make demo`"}
+     reproduce: "`tools/demo.py --config docs/results/main_job_privileged.yaml`"}
   - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: lockstep, successes: 19, episodes: 20,
      note: "the main job's checkpoint of 2026-12-24 on its 20 ROS scenes (28/30 on its 30); receding horizon, backend auto",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
-     reproduce: "`make demo` (report: eval/temporal_nfe10)"}
+     reproduce: "`tools/demo.py --config docs/results/main_job_privileged.yaml` (report: eval/temporal_nfe10)"}
   - {task: place, spec: cell_sim_privileged, method: TP, nfe: 10, path: over ROS, successes: 19, episodes: 20,
      note: "the same checkpoint and scenes: sim_cell + bridge + policy node, sim time, delay median 14 ms",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
-     reproduce: "`make demo` with ROS sourced (eval/over_ros), or `tools/ros_evaluate.py --ckpt runs/demo/train/temporal --episodes 20`"}
+     reproduce: "`tools/demo.py --config docs/results/main_job_privileged.yaml` with ROS sourced (eval/over_ros), or `tools/ros_evaluate.py --ckpt runs/demo/train/temporal --episodes 20`"}
   - {task: place, spec: cell_sim_privileged, method: demos replayed, nfe: null, path: over ROS, successes: 20,
      episodes: 20, note: "through the policy node (`replay_demo:=`), their own scenes", date: "2026-12-24",
      machine: 2-vCPU AMD EPYC, budget: "-", reproduce: "`tools/ros_evaluate.py --replay-demos runs/demo/data/demos.hdf5`"}
@@ -39,22 +39,26 @@ rows:
      note: "hung; grasped 41/60; 2 seeds x 30; world-frame scene state, plain demos (the same at 12000 steps)",
      date: "2026-12-23", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 256",
      reproduce: "`tools/demo.py --task hang --config docs/results/hang150/hang6k_s0.yaml` (s1)"}
-  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 58, episodes: 60,
-     note: "cameras-only (what the real cell has), the hand command held (the last press, a step): 2 training seeds x 30 on 100000-100029 (29, 29; seed 0 also 29/30 on 100030-100059); no hover; the applied pulse placed 47/60 for this seed (43/60 over 2 seeds on 100000-100029); at 3000 steps the 42-minute main job placed 15/30",
+  - {task: place, spec: cell_sim_jpeg_held, method: TP, nfe: 10, path: lockstep, successes: 116, episodes: 120,
+     note: "cameras-only (what the real cell has), the hand command held (the last press, a step): 2 training seeds x 60 held-out scenes (100000-100059: 29 + 29, 29 + 29); no hover; the applied pulse placed 47/60 for this seed (43/60 over 2 seeds on 100000-100029); at 3000 steps the 42-minute main job placed 15/30",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 256",
      reproduce: "`tools/demo.py --config docs/results/cameras/place_cam_held.yaml`"}
+  - {task: place, spec: cell_sim_jpeg_held, method: TP, nfe: 10, path: lockstep, successes: 55, episodes: 60,
+     note: "the default main job (`make demo`) end to end, cameras-only, 2 training seeds x 30 (29, 26): seed 1 in 34.7 min alone (peak RSS 2.7 GB, 4.2 GB of bags), seed 0 45.6 min beside a test run; 6000 steps of 128",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 128",
+     reproduce: "`make demo` (seed 1: `training: {seed: 1}`)"}
   - {task: place, spec: cell_sim, method: CFM, nfe: 10, path: lockstep, successes: 6, episodes: 30,
      note: "Table 1 with cameras, one seed: the same network, data, steps and seed as TP's 20/30; grasps 12/30",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
      reproduce: "`tools/train.py --config <the camera run>/train_config.yaml --method cfm` (docs/results.md, third camera session)"}
-  - {task: place, spec: cell_sim, method: TP one-step student, nfe: 1, path: lockstep, successes: 22, episodes: 30,
-     note: "below the 80 % target, one seed: the student of the 6000-step seed-0 camera policy (24/30 at 10 NFE); failures: 8 hands that never let go; the 3000-step teacher's student 20/30",
+  - {task: place, spec: cell_sim_jpeg_held, method: TP one-step student, nfe: 1, path: lockstep, successes: 49, episodes: 60,
+     note: "cameras-only, 2 seeds x 30 (26, 23): the students of the held 6000 x 256 teachers (29/30 each at 10 NFE), on-policy distillation, 2 rounds; failures: 4 set-downs 3.0-3.3 cm off (seed 0), 7 over the coaster without a set-down (seed 1); the pulse teacher's student 22/30",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 256 + 2 x 300 steps",
-     reproduce: "`tools/distill_on_policy.py --teacher <the camera run> ...` (docs/results.md, fourth camera session)"}
-  - {task: place, spec: cell_sim, method: TP, nfe: 10, path: over ROS, successes: 8, episodes: 10,
-     note: "the seed-0 camera checkpoint (6/10 lockstep on the same scenes): sim_cell renders JPEG topics, the policy node decodes them; delivery delay median 28-30 ms",
-     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
-     reproduce: "`tools/ros_evaluate.py --ckpt <the camera run> --spec docs/results/cameras/cell_sim_jpeg_tool.yaml --episodes 10`"}
+     reproduce: "`tools/distill_on_policy.py --config <StudentConfig with teacher: the camera run> --spec cell_sim_jpeg_held ...` (docs/results.md, sixth camera session)"}
+  - {task: place, spec: cell_sim_jpeg_held, method: TP, nfe: 10, path: over ROS, successes: 9, episodes: 10,
+     note: "the default main job's seed-0 checkpoint (10/10 lockstep on the same scenes 100000-100009): sim_cell renders the JPEG topics, the policy node decodes them, backend auto; delivery delay median 34 ms, p95 50 ms; the failure over the coaster at the limit",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 128",
+     reproduce: "`tools/ros_evaluate.py --ckpt runs/demo/train/temporal --episodes 10` (or `make demo` with ROS sourced: 20 scenes)"}
   - {task: lift, spec: cell_sim, method: TP, nfe: 10, path: lockstep, successes: 58, episodes: 60,
      note: "cameras-only, 2 training seeds x 30 (30, 28); the main job end to end for seed 0 (42 min beside other work, 1.3 GB of bags); over ROS 9/10 (seed 0)",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
