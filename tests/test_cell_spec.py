@@ -168,7 +168,6 @@ def test_the_built_in_camera_job_spec_is_cell_sim_with_jpeg_and_the_held_hand_co
     assert held.state_names == sim.state_names and held.conditioning == sim.conditioning
     problems = sim.mismatch(held)
     assert len(problems) == 1 and "hand_command_applied.held" in problems[0], problems
-    as_sim = dataclasses.replace(
-        held, state=sim.state,
-        cameras=tuple(dataclasses.replace(c, transport="raw", topic=s.topic) for c, s in zip(held.cameras, sim.cameras)))
+    raw = tuple(dataclasses.replace(c, transport="raw", topic=s.topic) for c, s in zip(held.cameras, sim.cameras))
+    as_sim = dataclasses.replace(held, state=sim.state, cameras=raw)
     assert as_sim == sim

@@ -165,7 +165,8 @@ def test_bag_without_applied_hand_command_converts_with_the_command_derived(make
 
 
 def test_unknown_builtin_spec_name_lists_the_builtin_specs(make_bag, tmp_path):
-    builtin = r"\(built-in: cell_sim, cell_sim_jpeg_held, cell_real, cell_sim_privileged, cell_sim_privileged_relative\)"
+    builtin = (r"\(built-in: cell_sim, cell_sim_jpeg_held, cell_real, cell_sim_privileged, "
+               r"cell_sim_privileged_relative\)")
     with pytest.raises(ConfigError, match=r"unknown built-in cell spec 'cell_reel' " + builtin):
         load_cell_spec("cell_reel")
     proc = _tool("tools/inspect_bag.py", str(make_bag("a", duration_s=0.5)), "--spec", "cell_reel", rc=2)

@@ -185,9 +185,10 @@ class MainJobConfig:
     name: str = "full"
     # The cell spec of demos, dataset, training and evaluation. The default is the cameras-only policy
     # (`cell_sim_jpeg_held`: front + wrist camera recorded as JPEG, joint history, hand, the tool pose from the
-    # encoders, the hand command held), what the real cell has; it met the `place` target on 2026-12-25 (58/60 for
-    # each of two training seeds, docs/results.md). `cell_sim_privileged` (the simulator's true scene state, no
-    # cameras) is one YAML away: docs/results/main_job_privileged.yaml; every report names the observation.
+    # encoders, the hand command held), what the real cell has: this job placed 55/60 over two training seeds, 35
+    # minutes alone on 2 cores (docs/results.md, sixth camera session). `cell_sim_privileged` (the simulator's true
+    # scene state, no cameras) is one YAML away: docs/results/main_job_privileged.yaml; every report names the
+    # observation.
     spec: str = "cell_sim_jpeg_held"
     # The simulated cell of the demos and of every evaluation (task, scene region, dynamics, cameras); a YAML names
     # only what differs, e.g. `sim: {task: lift}` or `sim: {scene: {mug_x_m: [0.65, 0.69]}}`.
