@@ -46,8 +46,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, help="torch threads (default 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any config key, e.g. --set lr=3e-4 or --set rollout.max_episode_s=20 (value parsed as YAML)")
-    p.add_argument("--spec", help="cell spec of the rollouts (default: the teacher's own when privileged, else "
-                   "cell_sim)")
+    p.add_argument("--spec", help="cell spec of the rollouts (default: the teacher's own when it is a simulated "
+                   "cell's, else cell_sim)")
     p.add_argument("--sim-config", help="SimCellConfig YAML (default: the built-in cell)")
     p.add_argument("--task", help=f"task of the ladder: {', '.join(TASKS)} (default: the sim config's)")
     p.add_argument("--bridge-config", help="BridgeConfig YAML (default: the shipped one)")

@@ -63,8 +63,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "gate, else onnx fp32)")
     p.add_argument("--videos", type=int, nargs="*", help="episode indices (0-based) to record as mp4 (needs --out)")
     p.add_argument("--config", help="EvalConfig YAML (flags override its values)")
-    p.add_argument("--spec", help="the simulated cell's spec (default: cell_sim, or the checkpoint's own spec when "
-                   "it reads the simulator's privileged scene state, e.g. cell_sim_privileged)")
+    p.add_argument("--spec", help="the simulated cell's spec (default: the checkpoint's own when it is a simulated "
+                   "cell's, e.g. cell_sim_jpeg_held or cell_sim_privileged, else cell_sim)")
     p.add_argument("--sim-config", help="SimCellConfig YAML (default: the built-in cell)")
     p.add_argument("--task", help=f"task of the ladder to evaluate on: {', '.join(TASKS)} (default: the sim "
                    f"config's, {DEFAULT_TASK} for the built-in cell); a checkpoint trained on another is refused")

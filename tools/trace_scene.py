@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     p.add_argument("--chunks", nargs="+", default=[], metavar="COLUMN",
                    help="state columns to print for every chunk (its observation time, then its rows)")
     p.add_argument("--task", choices=TASKS, help="task of the simulated cell (default: the sim config's)")
-    p.add_argument("--spec", help="cell spec (default: the checkpoint's if it reads the scene, else cell_sim)")
+    p.add_argument("--spec", help="cell spec (default: the checkpoint's if it is a simulated cell's, else cell_sim)")
     p.add_argument("--config", type=Path, help="EvalConfig YAML (default: the evaluation's defaults)")
     p.add_argument("--sim-config", type=Path, help="SimCellConfig YAML (default: the built-in cell)")
     p.add_argument("--bridge-config", type=Path, help="BridgeConfig YAML (default: the shipped one)")

@@ -141,7 +141,8 @@ def test_checkpoint_for_another_cell_spec_is_refused_naming_the_mismatch(tp_ckpt
     (other / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match=r"camera front policy size 64x72 != 108x72"):
         evaluate(other, EvalConfig(episodes=1), spec=load_cell_spec("cell_sim"))
-    proc = tool("evaluate.py", "--ckpt", str(other), "--episodes", "1")
+    # On cell_sim named (without --spec the tool would run it on its own simulated-cell spec, which it fits).
+    proc = tool("evaluate.py", "--ckpt", str(other), "--episodes", "1", "--spec", "cell_sim")
     assert proc.returncode == 2
     assert "does not match cell spec 'wam_mug_hang_sim'" in proc.stderr and "64x72 != 108x72" in proc.stderr
 
