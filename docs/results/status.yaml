@@ -47,6 +47,10 @@ rows:
      note: "the default main job (`make demo`) end to end, cameras-only, 2 training seeds x 30 (29, 26): seed 1 in 34.7 min alone (peak RSS 2.7 GB, 4.2 GB of bags), seed 0 45.6 min beside a test run; 6000 steps of 128",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 128",
      reproduce: "`make demo` (seed 1: `training: {seed: 1}`)"}
+  - {task: place, spec: cell_sim_jpeg_held, method: TP, nfe: 1, path: lockstep, successes: 10, episodes: 30,
+     note: "the default main job's seed-0 checkpoint, one seed; 2 NFE 14/30, 4 NFE 26/30, 10 NFE 29/30 on the same scenes (success vs NFE: docs/results.md, sixth camera session)",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 128",
+     reproduce: "`tools/evaluate.py --ckpt runs/demo/train/temporal --task place --episodes 30 --nfe 1`"}
   - {task: place, spec: cell_sim, method: CFM, nfe: 10, path: lockstep, successes: 6, episodes: 30,
      note: "Table 1 with cameras, one seed: the same network, data, steps and seed as TP's 20/30; grasps 12/30",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
