@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The main job on the simulated cell: demos -> bags -> dataset -> Temporal Policy -> closed-loop evaluation -> report.
 
-    python tools/demo.py                       # the full main job into runs/demo/ (cameras-only; ~45 min on 2 cores)
+    python tools/demo.py                       # the full main job into runs/demo/ (cameras-only; 35 min alone, 2 cores)
     python tools/demo.py --config docs/results/main_job_privileged.yaml   # the privileged job (~18 min)
     python tools/demo.py --baselines           # also CFM and DDPM on the same data
     python tools/demo.py --task lift           # another rung of the task ladder (default: place)
