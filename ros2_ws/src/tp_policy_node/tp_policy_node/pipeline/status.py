@@ -19,7 +19,9 @@ BEGIN = "<!-- status table: rendered from docs/results/status.yaml by tools/stat
 END = "<!-- end of status table -->"
 PATHS = ("lockstep", "over ROS")
 OBSERVATIONS = {"cell_sim_privileged": "privileged", "cell_sim_privileged_relative": "privileged, relative",
-                "cell_sim": "cameras", "cell_sim_jpeg_held": "cameras"}
+                "cell_sim": "cameras", "cell_sim_jpeg_held": "cameras",
+                # docs/results/cameras/cell_sim_privileged_held.yaml: the camera cell's layout, the scene state for eyes
+                "cell_sim_privileged_held": "privileged"}
 
 
 @dataclass(frozen=True)
