@@ -51,10 +51,14 @@ rows:
      note: "the default main job's seed-0 checkpoint, one seed; 2 NFE 14/30, 4 NFE 26/30, 10 NFE 29/30 on the same scenes (success vs NFE: docs/results.md, sixth camera session)",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 128",
      reproduce: "`tools/evaluate.py --ckpt runs/demo/train/temporal --task place --episodes 30 --nfe 1`"}
-  - {task: place, spec: cell_sim, method: CFM, nfe: 10, path: lockstep, successes: 6, episodes: 30,
-     note: "Table 1 with cameras, one seed: the same network, data, steps and seed as TP's 20/30; grasps 12/30",
-     date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "250 demos, 3000 x 256",
-     reproduce: "`tools/train.py --config <the camera run>/train_config.yaml --method cfm` (docs/results.md, third camera session)"}
+  - {task: place, spec: cell_sim_jpeg_held, method: CFM, nfe: 10, path: lockstep, successes: 20, episodes: 30,
+     note: "Table 1 with cameras, one seed: the default main job's data, network, 6000 x 128 and seed 0, where TP placed 29/30 on these scenes; 7 set-downs 3.1-5.2 cm off",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 128",
+     reproduce: "`tools/train.py --config <the default job>/train/temporal/train_config.yaml --method cfm` (docs/results.md, seventh camera session)"}
+  - {task: place, spec: cell_sim_jpeg_held, method: DP (DDPM), nfe: 100, path: lockstep, successes: 2, episodes: 30,
+     note: "Table 1 with cameras, one seed, at TP's budget (DP needs ~4x the steps on the privileged lift): 14 never grasped, 11 set-downs 4.6-14.6 cm off",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 128",
+     reproduce: "`tools/train.py --config <the default job>/train/temporal/train_config.yaml --method ddpm` (docs/results.md, seventh camera session)"}
   - {task: place, spec: cell_sim_jpeg_held, method: TP one-step student, nfe: 1, path: lockstep, successes: 49, episodes: 60,
      note: "cameras-only, 2 seeds x 30 (26, 23): the students of the held 6000 x 256 teachers (29/30 each at 10 NFE), on-policy distillation, 2 rounds; failures: 4 set-downs 3.0-3.3 cm off (seed 0), 7 over the coaster without a set-down (seed 1); the pulse teacher's student 22/30",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "250 demos, 6000 x 256 + 2 x 300 steps",
@@ -67,3 +71,19 @@ rows:
      note: "cameras-only, 2 training seeds x 30 (30, 28); the main job end to end for seed 0 (42 min beside other work, 1.3 GB of bags); over ROS 9/10 (seed 0)",
      date: "2026-12-24", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
      reproduce: "`tools/demo.py --config docs/results/cameras/lift_cam.yaml` (seed 1: `training: {seed: 1}`)"}
+  - {task: lift, spec: cell_sim, method: CFM, nfe: 10, path: lockstep, successes: 17, episodes: 30,
+     note: "Table 1 with cameras, one seed: lift_cam.yaml's data, network, 3000 x 256 and seed 0, where TP held 30/30; 9 closed beside the mug's body, 4 no grasp event",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`tools/train.py --config <the lift job>/train/temporal/train_config.yaml --method cfm` (docs/results.md, seventh camera session)"}
+  - {task: lift, spec: cell_sim, method: DP (DDPM), nfe: 100, path: lockstep, successes: 4, episodes: 30,
+     note: "Table 1 with cameras, one seed, at TP's budget (the privileged DP: 12/20 at 3000 steps, 19/20 at 12000): 20 closed beside the mug's body, 6 no grasp event",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
+     reproduce: "`tools/train.py --config <the lift job>/train/temporal/train_config.yaml --method ddpm` (docs/results.md, seventh camera session)"}
+  - {task: hang, spec: cell_sim_jpeg_held, method: TP, nfe: 10, path: lockstep, successes: 0, episodes: 30,
+     note: "hung, cameras-only, one seed; grasped 5/30: the hand closes 2.2-8.9 cm from the handle's bar (tolerance 2 cm); the same bags with the scene state for the cameras hang 20/30 (next row): the observation limits it",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 128",
+     reproduce: "`tools/demo.py --config docs/results/cameras/hang_cam.yaml`"}
+  - {task: hang, spec: cell_sim_privileged_held, method: TP, nfe: 10, path: lockstep, successes: 20, episodes: 30,
+     note: "hung; grasped 26/30; one seed; the cameras-only hang job's own bags and recipe with the world-frame scene state in place of the cameras (diagnostic)",
+     date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 128",
+     reproduce: "`tools/convert_bags.py <hang job>/demos --spec docs/results/cameras/cell_sim_privileged_held.yaml`, then train.py with the job's train_config (docs/results.md, seventh camera session)"}
