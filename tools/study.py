@@ -45,6 +45,12 @@ def update_results(path: Path, name: str, body: str) -> None:
     atomic_write_text(path, text)
 
 
+def load_config(path: str | None) -> StudyConfig:
+    """The StudyConfig of a YAML naming only what differs from the default (None: the default)."""
+    user = read_mapping(path) if path else {}
+    return from_dict(StudyConfig, deep_merge(to_dict(StudyConfig()), user), source=path)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="output folder (stages resume from it)")
@@ -56,8 +62,7 @@ def main(argv=None) -> int:
     given = argv if argv is not None else sys.argv[1:]
     command = " ".join(shlex.quote(a) for a in ["python", "tools/study.py", *given])
     try:
-        user = read_mapping(args.config) if args.config else {}
-        config = from_dict(StudyConfig, deep_merge(to_dict(StudyConfig()), user), source=args.config)
+        config = load_config(args.config)
     except ConfigError as exc:
         print(f"study.py: config error: {exc}", file=sys.stderr)
         return 2

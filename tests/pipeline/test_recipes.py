@@ -1,21 +1,21 @@
 """Every recipe under docs/results still loads and plans: the commands in docs/results.md name these files, so a
 renamed key, a removed spec or a default they relied on silently changing would make a documented number
 unreproducible. Main job recipes go through tools/demo.py's own loader and plan their stages (which resolves
-their cell spec); study recipes through StudyConfig; cell spec files through load_cell_spec."""
+their cell spec); study recipes through tools/study.py's loader; cell spec files through load_cell_spec."""
 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 from pathlib import Path
 
 import pytest
 
 from tp_policy_node.pipeline.main_job import MainJob
-from tp_policy_node.pipeline.study import Study, StudyConfig
-from tp_policy_node.train.config import deep_merge
+from tp_policy_node.pipeline.study import Study
 from tp_wam_bridge.cell_spec import load_cell_spec
-from tp_wam_bridge.config_io import from_dict, read_mapping, to_dict
+from tp_wam_bridge.config_io import read_mapping
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs" / "results"
@@ -30,8 +30,10 @@ def _kind(data: dict) -> str:
     return "main job"
 
 
-def _demo_tool():
-    loader = importlib.util.spec_from_file_location("demo_tool", ROOT / "tools" / "demo.py")
+@functools.cache
+def _tool(name: str):
+    """tools/<name>.py as a module (loaded once): the recipes go through the tools' own loaders."""
+    loader = importlib.util.spec_from_file_location(f"{name}_tool", ROOT / "tools" / f"{name}.py")
     module = importlib.util.module_from_spec(loader)
     loader.loader.exec_module(module)
     return module
@@ -51,11 +53,11 @@ def test_every_recipe_loads_and_plans(path, tmp_path, monkeypatch):
         spec = load_cell_spec(path)
         assert spec.name and spec.state
     elif kind == "study":
-        config = from_dict(StudyConfig, deep_merge(to_dict(StudyConfig()), data), source=str(path))
+        config = _tool("study").load_config(str(path))
         assert config.experiments
         assert Study(config, tmp_path / "study", echo=lambda _m: None).graph.stages
     else:
-        config = _demo_tool().load_config(argparse.Namespace(quick=False, config=str(path)))
+        config = _tool("demo").load_config(argparse.Namespace(quick=False, config=str(path)))
         names = [job.name for job in MainJob(config, tmp_path / "job", echo=lambda _m: None).plan()]
         assert "demos" in names and any(n.startswith("train_") for n in names)
         assert any(n.startswith("eval_") for n in names)
