@@ -11,6 +11,7 @@ import contextlib
 import faulthandler
 import signal
 import sys
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -41,10 +42,13 @@ def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name:
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-        except RCLError:
-            # Ctrl-C shut the context down under a spinning executor ("failed to initialize wait set: the
-            # given context is not valid"): that is the shutdown, not an error.
-            if node.context.ok():
+        except RuntimeError:
+            # Ctrl-C shut the context down under a spinning executor: the wait set ("failed to initialize
+            # wait set: the given context is not valid", an RCLError) or a take from a subscription torn
+            # down mid-call (pybind11's "Unable to convert call argument to Python object") fails. That is
+            # the shutdown, not an error; the same failure with the context still up is raised. rclpy shuts
+            # the context down from its own signal thread, so the check allows it a moment to get there.
+            if not _context_goes_down(node.context, within_s=1.0):
                 raise
         finally:
             _ignore_interrupts()
@@ -55,6 +59,15 @@ def run_node(make_node: Callable[[], object], args=None, threads: int = 1, name:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _context_goes_down(context, within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while context.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def _ignore_interrupts() -> None:
