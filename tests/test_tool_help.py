@@ -33,6 +33,7 @@ def option_help(text: str) -> dict[str, str]:
     ("bench_convert.py", ["--bags", "--duration", "--workers", "--memory-durations", "--image-compression", "--keep"]),
     ("bench_policy.py", ["--preset", "--reps", "--warmup", "--threads", "--quick", "--compile"]),
     ("bench_train.py", ["--spec", "--batch", "--steps", "--threads"]),
+    ("probe_keypoints.py", ["--ckpt", "--data", "--truth", "--folds", "--steps", "--hidden", "--json"]),
     ("offline_eval.py", ["--nfe", "--sampler", "--noise-scale", "--seed", "--device", "--ckpt", "--data"]),
     ("convert_bags.py", ["--spec", "--on-gap", "--backward-stamps", "--hand-command-from"]),
     ("inspect_bag.py", ["--spec", "--on-gap", "--backward-stamps", "--hand-command-from", "--config"]),

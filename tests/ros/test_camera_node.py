@@ -106,6 +106,7 @@ def test_a_node_prints_every_threads_stack_on_sigusr1_and_keeps_running(tmp_path
     for pid in node_pids:
         os.kill(pid, signal.SIGUSR1)
     assert waiter(lambda: "most recent call first" in cam.output(), 10.0), cam.output()[-2000:]
-    assert "spin" in cam.output()  # the main thread's stack names where it is: the executor's spin
+    # the main thread's stack names where it is: the executor's spin (the dump arrives in pieces under load)
+    assert waiter(lambda: "in spin" in cam.output(), 10.0), cam.output()[-3000:]
     assert cam.alive()
     assert cam.stop() == 0
