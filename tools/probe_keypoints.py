@@ -144,26 +144,28 @@ def probe_table(cat, keypoints, scene, folds: int, config: ProbeConfig) -> dict:
     # (proprioception?, cameras): the cameras alone say what they see; beside the proprioception, what they add to
     # it (in demos the arm's own motion toward the mug already tells where the operator saw it).
     cams = list(keypoints)
-    sets = {"none (the training mean)": (False, []), "proprioception": (True, [])}
+    sets = {"none (the other folds' mean)": (False, []), "proprioception": (True, [])}
     for with_proprio in (False, True):
         for group in [[c] for c in cams] + ([cams] if len(cams) > 1 else []):
             sets[("proprioception + " if with_proprio else "") + " + ".join(group)] = (with_proprio, group)
+    moments = dict(zip(MOMENTS, ("first", "grasp", "before")))
     result = {"targets": [{"label": t[0], "unit": t[1]} for t in targets], "sets": {}}
     for set_name, (with_proprio, group) in sets.items():
-        if not with_proprio and not group:
-            pred = mean_predictions(y, cat["demo"], split)
+        if not with_proprio and not group:  # the mean of the same moment's rows: a first frame's is a start pose
+            preds = {m: mean_predictions(y, cat["demo"], split, within=cat[key]) for m, key in moments.items()}
         else:
             x = np.concatenate(([cat["proprio"]] if with_proprio else []) + [keypoints[c] for c in group], 1)
             pred = held_out_predictions(x, y, cat["demo"], split, config)
+            preds = dict.fromkeys(moments, pred)
         errors = {}
         for label, _unit, kind, cols in targets:
             j = [columns.index(c) for c in cols]
-            if kind == "dir":
-                err = angle_error_rad(pred[:, j], y[:, j])
-            else:
-                err = 100.0 * np.linalg.norm(pred[:, j] - y[:, j], axis=1)
-            errors[label] = {m: float(np.median(err[cat[key]])) if cat[key].any() else None
-                             for m, key in zip(MOMENTS, ("first", "grasp", "before"))}
+            errors[label] = {}
+            for m, key in moments.items():
+                mask = cat[key]
+                p, t = preds[m][mask][:, j], y[mask][:, j]
+                err = angle_error_rad(p, t) if kind == "dir" else 100.0 * np.linalg.norm(p - t, axis=1)
+                errors[label][m] = float(np.median(err)) if mask.any() else None
         result["sets"][set_name] = errors
     return result
 

@@ -60,6 +60,9 @@ def test_held_out_demos_are_predicted_from_what_generalizes_not_from_what_was_me
     reference = mean_predictions(y_demo, groups, folds)  # the uninformed row: the other folds' mean
     held = np.isin(groups, folds[0])
     np.testing.assert_allclose(reference[held], y_demo[~held].mean(), atol=1e-12)
+    first = np.arange(len(groups)) % ticks == 0
+    at_first = mean_predictions(y_demo, groups, folds, within=first)
+    np.testing.assert_allclose(at_first[held], y_demo[~held & first].mean(), atol=1e-12)
     with pytest.raises(ValueError, match="folds"):
         demo_folds(groups, demos + 1)
 
@@ -108,8 +111,8 @@ def test_the_probe_tool_tables_each_feature_set_and_refuses_a_twin_with_other_ti
     out = subprocess.run([*map(str, args), "--truth", str(truth), "--json", str(tmp_path / "p" / "probe.json")],
                          capture_output=True, text=True, timeout=180, env=env)
     assert out.returncode == 0, out.stderr
-    rows = ("none (the training mean)", "proprioception", "front", "wrist", "front + wrist", "proprioception + front",
-            "proprioception + wrist", "proprioception + front + wrist")
+    rows = ("none (the other folds' mean)", "proprioception", "front", "wrist", "front + wrist",
+            "proprioception + front", "proprioception + wrist", "proprioception + front + wrist")
     for row in rows:
         assert out.stdout.count(f"| {row} |") == 3, out.stdout  # one row per moment of the demo
     result = json.loads((tmp_path / "p" / "probe.json").read_text())

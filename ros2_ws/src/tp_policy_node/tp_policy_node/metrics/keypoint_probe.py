@@ -105,12 +105,15 @@ def held_out_predictions(x: np.ndarray, y: np.ndarray, groups: np.ndarray, folds
     return pred
 
 
-def mean_predictions(y: np.ndarray, groups: np.ndarray, folds: Sequence[np.ndarray]) -> np.ndarray:
-    """The uninformed reference: every held-out row predicted by the other folds' mean (N, D)."""
+def mean_predictions(y: np.ndarray, groups: np.ndarray, folds: Sequence[np.ndarray],
+                     within: np.ndarray | None = None) -> np.ndarray:
+    """The uninformed reference: every held-out row predicted by the mean of the other folds' rows (N, D), over the
+    rows `within` selects (a moment of the demos: the first frames' mean is the start pose) when given."""
+    within = np.ones(len(y), bool) if within is None else within
     pred = np.full(y.shape, np.nan)
     for held in folds:
         test = np.isin(groups, held)
-        pred[test] = y[~test].mean(0)
+        pred[test] = y[~test & within].mean(0)
     return pred
 
 
