@@ -34,7 +34,7 @@ def option_help(text: str) -> dict[str, str]:
     ("bench_policy.py", ["--preset", "--reps", "--warmup", "--threads", "--quick", "--compile"]),
     ("bench_train.py", ["--spec", "--batch", "--steps", "--threads"]),
     ("probe_keypoints.py", ["--ckpt", "--data", "--truth", "--folds", "--steps", "--hidden", "--json"]),
-    ("offline_eval.py", ["--nfe", "--sampler", "--noise-scale", "--seed", "--device", "--ckpt", "--data"]),
+    ("offline_eval.py", ["--nfe", "--sampler", "--noise-scale", "--seed", "--device", "--ckpt", "--data", "--swap"]),
     ("convert_bags.py", ["--spec", "--on-gap", "--backward-stamps", "--hand-command-from"]),
     ("inspect_bag.py", ["--spec", "--on-gap", "--backward-stamps", "--hand-command-from", "--config"]),
     ("train.py", ["--resume", "--resume-or-start"]),

@@ -5,13 +5,17 @@
     python tools/offline_eval.py --ckpt ... --data ... --split all --nfe 1 --stride 2
     python tools/offline_eval.py --data runs/data/sim.hdf5                  # no checkpoint: static coupling only
     python tools/offline_eval.py --ckpt ... --data ... --stride 20 --release 12   # does it commit to letting go?
+    python tools/offline_eval.py --ckpt ... --data ... --swap front_image       # does it read the front camera?
 
 Metrics (method.md): static coupling cost E||x1 - x0||^2 against 2HD on the checkpoint's normalization;
 action error of the policy's chunks against the recorded targets (executed rows and whole chunk, per state
 column); transport cost and straightness of the integration trajectories in normalized joint space and, for
 WAM checkpoints, of the end-effector through the follower's forward kinematics (tp_wam_bridge.model.wam).
-The dataset must fit the checkpoint (state columns, cameras, sizes, low-dim keys, windows): a mismatch is an
-error naming it.
+`--swap KEY` (repeatable) gives every evaluated demo the KEY observations of the next demo instead of its own
+(another scene, the same tick index, clipped at its end): a camera image key or a low-dim key such as the scene
+state. If the action error does not grow, the policy predicts the held-out demos without reading that input (in a
+demo the arm's own history already tells where the operator saw the mug). The dataset must fit the checkpoint
+(state columns, cameras, sizes, low-dim keys, windows): a mismatch is an error naming it.
 """
 
 from __future__ import annotations
@@ -48,6 +52,21 @@ def end_effector_fk(policy: Policy):
         return None, None, f"WAM model unavailable ({exc}): end-effector metrics skipped"
     model = follower_model(joint_names=joints)
     return model.fk, [names.index(j) for j in joints], "WAM follower tool frame (tp_wam_bridge.model.wam)"
+
+
+def swap_observations(demos: list, keys: list[str], swappable: list[str]) -> None:
+    """Demo i gets demo (i + 1)'s arrays of each key, indexed by tick and clipped at that demo's end (in place)."""
+    for key in keys:
+        if key not in swappable:
+            raise ValueError(f"--swap {key!r}: not an observation the policy reads besides its state "
+                             f"(it reads {swappable})")
+    if keys and len(demos) < 2:
+        raise ValueError("--swap needs at least two evaluated demos")
+    originals = {key: [d.obs[key] for d in demos] for key in keys}
+    for i, demo in enumerate(demos):
+        for key in keys:
+            other = originals[key][(i + 1) % len(demos)]
+            demo.obs[key] = other[np.minimum(np.arange(len(demo)), len(other) - 1)]
 
 
 def coupling_only(path: str) -> int:
@@ -94,6 +113,9 @@ def main(argv=None) -> int:
     p.add_argument("--release", type=int, metavar="TICKS", default=0,
                    help="also the release commitment: at the TICKS ticks before each demo's first opening of the "
                    "hand, the share of chunks that command opening (metrics/release.py)")
+    p.add_argument("--swap", action="append", default=[], metavar="KEY",
+                   help="replace this observation key of every evaluated demo by the next demo's (another scene; "
+                   "repeatable): does the policy read it?")
     args = p.parse_args(argv)
     if not args.ckpt:
         return coupling_only(args.data)
@@ -120,6 +142,7 @@ def main(argv=None) -> int:
             layout = policy.layout
             keys = list(layout.state_keys) + list(layout.low_dim_keys) + [c.obs_key for c in layout.cameras]
             demos = [ds.load_demo(n, keys) for n in names]
+            swap_observations(demos, args.swap, list(layout.low_dim_keys) + [c.obs_key for c in layout.cameras])
     except (CheckpointError, DatasetError, ValueError) as exc:
         print(f"offline_eval.py: {exc}", file=sys.stderr)
         return 2
@@ -135,6 +158,7 @@ def main(argv=None) -> int:
         "dataset": str(args.data),
         "method": policy.model.method.to_dict(),
         "split": args.split,
+        "swapped": list(args.swap),
         "static_coupling": static_coupling_cost(*windows.pairs()),
         "offline": offline,
         "end_effector": fk_note,

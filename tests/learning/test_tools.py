@@ -64,6 +64,24 @@ def test_offline_eval_prints_metrics_and_refuses_other_data(tmp_path, learn, sim
     assert "does not fit checkpoint" in bad.stderr and "cameras (name, h, w)" in bad.stderr
 
 
+def test_offline_eval_swaps_an_observation_between_demos_and_refuses_one_the_policy_does_not_read(tmp_path, learn,
+                                                                                                   sim_spec_dict):
+    spec = learn.tiny_spec(sim_spec_dict)
+    data = learn.write_dataset(tmp_path / "d.hdf5", spec, demos=4, length=30)
+    Trainer(learn.tiny_config(data, "temporal", steps=3), tmp_path / "run").run()
+    common = [TOOLS / "offline_eval.py", "--ckpt", tmp_path / "run", "--data", data, "--split", "all", "--nfe", "2",
+              "--no-fk"]
+    own, swapped = (run_tool(*common, *extra) for extra in ([], ["--swap", "front_image"]))
+    assert own.returncode == 0 and swapped.returncode == 0, own.stderr + swapped.stderr
+    own, swapped = json.loads(own.stdout), json.loads(swapped.stdout)
+    assert own["swapped"] == [] and swapped["swapped"] == ["front_image"]
+    assert own["offline"]["ticks"] == swapped["offline"]["ticks"]
+    # another scene's images reach the policy: its chunks, and so its error, change
+    assert swapped["offline"]["executed_rmse"] != own["offline"]["executed_rmse"]
+    bad = run_tool(*common, "--swap", "follower_joint_pos")
+    assert bad.returncode == 2 and "--swap 'follower_joint_pos': not an observation the policy reads" in bad.stderr
+
+
 def test_model_free_references_are_exact_for_uniform_motion():
     """Row i of a chunk is s_t + (i - o + 1) steps: extrapolating a uniform motion at its last velocity is the
     truth itself, holding the newest state falls behind by one step per row."""
