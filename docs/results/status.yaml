@@ -80,7 +80,7 @@ rows:
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "100 demos, 3000 x 256",
      reproduce: "`tools/train.py --config <the lift job>/train/temporal/train_config.yaml --method ddpm` (docs/results.md, seventh camera session)"}
   - {task: hang, spec: cell_sim_jpeg_held, method: TP, nfe: 10, path: lockstep, successes: 0, episodes: 30,
-     note: "hung, cameras-only, one seed; grasped 5/30: the hand closes 2.2-8.9 cm from the handle's bar (tolerance 2 cm); the same bags with the scene state for the cameras hang 20/30 (next row): the observation limits it",
+     note: "hung, cameras-only, one seed; grasped 5/30: the hand closes 2.2-8.9 cm from the handle's bar (tolerance 2 cm); the same bags with the scene state for the cameras hang 20/30 (next row): the observation limits it; the policy does not read its front camera (offline_eval --swap: error unchanged) and history noise or denser inputs (160 x 100 + 96 x 72) leave it at 0-1/30 (eighth camera session)",
      date: "2026-12-25", machine: 2-vCPU AMD EPYC, budget: "150 demos, 6000 x 128",
      reproduce: "`tools/demo.py --config docs/results/cameras/hang_cam.yaml`"}
   - {task: hang, spec: cell_sim_privileged_held, method: TP, nfe: 10, path: lockstep, successes: 20, episodes: 30,
