@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +36,7 @@ from tp_policy_node.metrics.keypoint_probe import (
     mean_predictions,
 )
 from tp_policy_node.policy.policy import Policy
+from tp_wam_bridge.config_io import atomic_write_text
 from tp_wam_bridge.sim.config import MugGeometry, TaskTolerances
 
 SCENE_KEY = "scene_state"
@@ -184,14 +183,6 @@ def print_table(result: dict, tolerances: TaskTolerances) -> None:
             print(f"| {set_name} | " + " | ".join(cells) + " |")
 
 
-def write_json(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-    os.replace(tmp, path)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ckpt", required=True, help="camera checkpoint directory or run directory (latest checkpoint)")
@@ -231,7 +222,7 @@ def main(argv=None) -> int:
           f"{args.steps} steps")
     print_table(result, TaskTolerances())
     if args.json:
-        write_json(args.json, result)
+        atomic_write_text(args.json, json.dumps(result, indent=2))
     return 0
 
 
