@@ -140,9 +140,9 @@ def main(argv=None) -> int:
             if not names:
                 raise DatasetError(f"{args.data}: split {args.split!r} selects no demos of this file")
             layout = policy.layout
-            keys = list(layout.state_keys) + list(layout.low_dim_keys) + [c.obs_key for c in layout.cameras]
-            demos = [ds.load_demo(n, keys) for n in names]
-            swap_observations(demos, args.swap, list(layout.low_dim_keys) + [c.obs_key for c in layout.cameras])
+            observed = list(layout.low_dim_keys) + [c.obs_key for c in layout.cameras]
+            demos = [ds.load_demo(n, list(layout.state_keys) + observed) for n in names]
+            swap_observations(demos, args.swap, observed)
     except (CheckpointError, DatasetError, ValueError) as exc:
         print(f"offline_eval.py: {exc}", file=sys.stderr)
         return 2

@@ -11,8 +11,7 @@ tolerance, says how well the features localize each one. Proprioception alone is
 read against: once the arm moves toward the mug, the joints already say where the operator saw it.
 
 Folds are by demo (a demo's frames are never split between fitting and scoring). The encoder itself was trained
-on most of these demos; the probe's targets never were in its training, so that reuse flatters the probe little,
-and the checkpoint's validation demos can be scored alone (`score_on`).
+on most of these demos; the probe's targets never were in its training, so that reuse flatters the probe little.
 """
 
 from __future__ import annotations
@@ -35,9 +34,7 @@ def frame_keypoints(encoder: ObservationEncoder, cam: str, frames: np.ndarray, b
     with torch.inference_mode():
         for start in range(0, len(frames), batch):
             chunk = torch.from_numpy(np.ascontiguousarray(frames[start : start + batch]))[:, None]
-            x = encoder.prepare_frames(cam, chunk)
-            x = ((x - 0.5) / 0.5).contiguous(memory_format=torch.channels_last)
-            out.append(image_encoder.pool(image_encoder.trunk(x)).float().numpy())
+            out.append(image_encoder.keypoints(encoder.prepare_frames(cam, chunk)).float().numpy())
     return np.concatenate(out) if out else np.zeros((0, 2 * image_encoder.pool.num_keypoints), np.float32)
 
 

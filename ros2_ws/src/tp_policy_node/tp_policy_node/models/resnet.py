@@ -97,10 +97,14 @@ class KeypointImageEncoder(nn.Module):
         # oneDNN convolutions run ~15% faster on CPU in channels-last layout (measured); values are unchanged.
         self.trunk.to(memory_format=torch.channels_last)
 
+    def keypoints(self, image: torch.Tensor) -> torch.Tensor:
+        """image: (B, 3, h, w) float in [0, 1] -> the spatial softmax's keypoints (B, 2K) in [-1, 1]."""
+        x = ((image - 0.5) / 0.5).contiguous(memory_format=torch.channels_last)
+        return self.pool(self.trunk(x))
+
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """image: (B, 3, h, w) float in [0, 1] -> (B, out_dim)."""
-        x = ((image - 0.5) / 0.5).contiguous(memory_format=torch.channels_last)
-        return self.proj(self.pool(self.trunk(x)))
+        return self.proj(self.keypoints(image))
 
 
 class ResNetImageEncoder(KeypointImageEncoder):
